@@ -1,0 +1,25 @@
+# The core: a static library with no Python in it, linked by the extension, the C++ tests and benchmarks.
+add_library(optistrain_core STATIC
+  src/match/correlate.cpp
+  src/match/csm.cpp
+  src/match/subpixel.cpp
+  src/match/match_points.cpp
+  src/match/propagate.cpp
+  src/filter/outliers.cpp
+  src/filter/smooth.cpp
+)
+target_include_directories(optistrain_core PUBLIC include PRIVATE src)
+target_include_directories(optistrain_core SYSTEM PRIVATE ${CERES_INCLUDE_DIR})
+target_link_libraries(optistrain_core PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX)
+target_compile_options(optistrain_core PRIVATE -Wall -Wextra)
+if(OPTISTRAIN_ARCH)
+  target_compile_options(optistrain_core PRIVATE -march=${OPTISTRAIN_ARCH})
+endif()
+
+if(OPTISTRAIN_BUILD_PYTHON)
+  find_package(Python 3.10 REQUIRED COMPONENTS Interpreter Development.Module)
+  find_package(pybind11 CONFIG REQUIRED)
+  pybind11_add_module(_core MODULE bindings/module.cpp)
+  target_link_libraries(_core PRIVATE optistrain_core)
+  install(TARGETS _core LIBRARY DESTINATION optistrain)
+endif()

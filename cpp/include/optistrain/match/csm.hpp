@@ -1,0 +1,47 @@
+// The combined similarity metric CSM = R / (1 + k NMSE) (method.md §3, the paper's eq. 3),
+// evaluated for every integer displacement of one reference block inside a search window.
+#pragma once
+
+#include <vector>
+
+#include "optistrain/image_view.hpp"
+#include "optistrain/status.hpp"
+
+namespace optistrain::match {
+
+// A rectangle of integer displacements, inclusive bounds.
+struct Window {
+  int dx_min = 0, dx_max = -1, dy_min = 0, dy_max = -1;
+  int width() const { return dx_max - dx_min + 1; }
+  int height() const { return dy_max - dy_min + 1; }
+  bool empty() const { return width() <= 0 || height() <= 0; }
+};
+
+// The CSM of one reference block against each candidate of a window, with the per-thread
+// scratch buffers it needs (reuse one instance per thread: evaluate() does not allocate
+// once its buffers have grown to the largest window seen).
+class CsmSurface {
+ public:
+  // Evaluates the block whose top-left pixel in `ref` is (x0, y0), side n, against the
+  // candidates (x0 + dx, y0 + dy) of `cur` for (dx, dy) in `wanted`, clipped to the
+  // candidates whose block lies inside `cur`. Returns ok, outside (block or every candidate
+  // outside an image) or low_texture (block std <= min_std).
+  Status evaluate(const ImageView& ref, const ImageView& cur, int x0, int y0, int n,
+                  const Window& wanted, double k, double min_std);
+
+  // The window actually evaluated (after clipping) and its values, row-major [dy][dx].
+  const Window& window() const { return window_; }
+  const std::vector<double>& values() const { return values_; }
+  double at(int dx, int dy) const {
+    return values_[static_cast<std::size_t>(dy - window_.dy_min) * window_.width() + (dx - window_.dx_min)];
+  }
+  // Position of the largest value (first in row-major order on ties).
+  void argmax(int* dx, int* dy, double* value) const;
+
+ private:
+  Window window_;
+  std::vector<float> tmpl_, area_, corr_;
+  std::vector<double> box_sum_, box_sq_, values_;
+};
+
+}  // namespace optistrain::match

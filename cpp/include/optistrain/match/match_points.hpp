@@ -1,0 +1,51 @@
+// Two-image block matching at a list of points: CSM integer search + sub-pixel fit
+// (method.md §2-§4). Each point may have its own integer search centre (a prediction).
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+
+#include "optistrain/image_view.hpp"
+#include "optistrain/match/settings.hpp"
+#include "optistrain/status.hpp"
+
+namespace optistrain::match {
+
+// Caller-owned outputs for n points.
+struct PointResults {
+  double* u = nullptr;           // n x 2: (ux, uy), current - reference position, pixels
+  double* score = nullptr;       // n: CSM at the (integer) peak
+  std::uint8_t* status = nullptr;// n: optistrain::Status
+};
+
+// Block centre (x, y) -> integer top-left pixel. Centres of n-pixel blocks sit at
+// x0 + (n - 1) / 2; throws std::invalid_argument when a centre is not on that lattice.
+void block_origin(double cx, double cy, int n, int* x0, int* y0);
+
+// Matches one point; `search_centre` is the integer displacement the window is centred on.
+// Used by every strategy (full search, propagation, tracking) so they share one code path.
+class PointMatcher {
+ public:
+  explicit PointMatcher(const Settings& s);
+  ~PointMatcher();
+  PointMatcher(const PointMatcher&) = delete;
+  PointMatcher& operator=(const PointMatcher&) = delete;
+
+  // Writes u (2 values), score and status for the block with top-left (x0, y0).
+  void match(const ImageView& ref, const ImageView& cur, int x0, int y0, int cx, int cy, int half,
+             double* u, double* score, std::uint8_t* status);
+
+ private:
+  struct Impl;
+  Impl* impl_;
+};
+
+// Matches `n` points with centres `centres` (n x 2, x then y). `search_centres` (n x 2 ints,
+// may be null = all zero) centres each point's window. `active` (n bytes, may be null = all)
+// marks the points to measure; the others get status `outside`. Results do not depend on
+// the number of threads.
+void match_points(const ImageView& ref, const ImageView& cur, const double* centres,
+                  const int* search_centres, const std::uint8_t* active, std::size_t n,
+                  const Settings& settings, PointResults out);
+
+}  // namespace optistrain::match

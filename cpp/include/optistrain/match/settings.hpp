@@ -1,0 +1,30 @@
+// Settings of two-image block matching (method.md §2-§4), one plain struct shared by every
+// matching entry point. Python maps its keyword options onto it; defaults live here only.
+#pragma once
+
+namespace optistrain::match {
+
+enum class Subpixel : int {
+  none = 0,             // integer peak only
+  gaussian_lm = 1,      // 2-D Gaussian fitted by Levenberg-Marquardt (method.md §4), the paper's method
+  gaussian_3point = 2,  // closed-form separable 3-point Gaussian estimator (fast option)
+};
+
+struct Settings {
+  int block = 32;          // block side N, pixels
+  int search = 16;         // half-width S of the integer search window: displacements -S..S around the centre
+  double k = 0.2;          // CSM = R / (1 + k NMSE); k = 0 gives plain ZNCC
+  Subpixel subpixel = Subpixel::gaussian_lm;
+  int fit_window = 3;      // 3 or 5: side of the CSM neighbourhood the Gaussian is fitted to
+  // Iterative image-shift refinement after the fit: the current block is resampled (Keys
+  // bicubic) at the estimated sub-pixel position and the 3x3 CSM fit is repeated on the
+  // residual, up to this many times or until the correction is below `shift_tolerance` px.
+  // A Gaussian fit is most accurate near zero offset, so this removes most of its bias.
+  int shift_iterations = 0;
+  double shift_tolerance = 1e-3;
+  double min_std = 0.0;    // reference blocks whose grey-level std is <= this are `low_texture`
+  double min_score = 0.0;  // peaks with CSM below this are `low_score` (0: accept any positive peak)
+  int threads = 0;         // OpenMP threads; 0 = OpenMP default
+};
+
+}  // namespace optistrain::match

@@ -1,0 +1,111 @@
+// CSM surface of one block over a window of integer displacements (method.md §3).
+// The three sums per candidate come from one cross-correlation of the zero-mean template with
+// the search area plus sliding box sums of b and b^2, so every value equals the direct sum:
+//   R    = S_tb / sqrt(S_tt * V_b),             t = a - mean(a), V_b = sum (b - mean b)^2
+//   NMSE = sum (a - b)^2 / S_tt = (S_tt - 2 S_tb + sum b'^2) / S_tt,   b' = b - mean(a)
+// (sum t = 0 makes S_tb = sum t b = sum t b'). Shifting b by mean(a) before the float32
+// correlation keeps the products small, so the float sums lose no significant digits.
+#include "optistrain/match/csm.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+#include "optistrain/match/correlate.hpp"
+
+namespace optistrain::match {
+
+Status CsmSurface::evaluate(const ImageView& ref, const ImageView& cur, int x0, int y0, int n,
+                            const Window& wanted, double k, double min_std) {
+  window_ = Window{};
+  values_.clear();
+  if (n <= 0 || !ref.contains_rect(x0, y0, n, n)) return Status::outside;
+
+  // Reference block: mean and variance in double, zero-mean template in float.
+  const std::size_t nn = static_cast<std::size_t>(n) * n;
+  tmpl_.resize(nn);
+  double sum = 0.0;
+  for (int r = 0; r < n; ++r)
+    for (int c = 0; c < n; ++c) sum += ref.at(x0 + c, y0 + r);
+  const double mean = sum / static_cast<double>(nn);
+  double s_tt = 0.0;
+  for (int r = 0; r < n; ++r)
+    for (int c = 0; c < n; ++c) {
+      const double t = ref.at(x0 + c, y0 + r) - mean;
+      tmpl_[r * n + c] = static_cast<float>(t);
+      s_tt += t * t;
+    }
+  if (!(s_tt > 0.0) || std::sqrt(s_tt / static_cast<double>(nn)) <= min_std) return Status::low_texture;
+
+  // Keep only candidates whose block lies inside the current image.
+  Window w = wanted;
+  w.dx_min = std::max(w.dx_min, -x0);
+  w.dy_min = std::max(w.dy_min, -y0);
+  w.dx_max = std::min(w.dx_max, cur.width - n - x0);
+  w.dy_max = std::min(w.dy_max, cur.height - n - y0);
+  if (w.empty()) return Status::outside;
+  window_ = w;
+  const int nx = w.width(), ny = w.height();
+
+  // Search area, shifted by the template mean and zero-padded to whole lane groups.
+  const int area_rows = n + ny - 1, area_cols = n + nx - 1;
+  const int row_len = correlate_row_length(n, nx);
+  area_.assign(static_cast<std::size_t>(area_rows) * row_len, 0.0f);
+  const float fmean = static_cast<float>(mean);
+  for (int r = 0; r < area_rows; ++r) {
+    const float* src = cur.row(y0 + w.dy_min + r) + x0 + w.dx_min;
+    float* dst = area_.data() + static_cast<std::size_t>(r) * row_len;
+    for (int c = 0; c < area_cols; ++c) dst[c] = src[c] - fmean;
+  }
+
+  // Sliding n x n box sums of b' and b'^2 for every candidate: rows first, then columns.
+  const std::size_t cells = static_cast<std::size_t>(nx) * ny;
+  std::vector<double>& hs = box_sum_;  // horizontal sums, area_rows x nx, then reused
+  std::vector<double>& hq = box_sq_;
+  hs.assign(static_cast<std::size_t>(area_rows) * nx, 0.0);
+  hq.assign(static_cast<std::size_t>(area_rows) * nx, 0.0);
+  for (int r = 0; r < area_rows; ++r) {
+    const float* a = area_.data() + static_cast<std::size_t>(r) * row_len;
+    double s = 0.0, q = 0.0;
+    for (int c = 0; c < n; ++c) s += a[c], q += double(a[c]) * a[c];
+    for (int dx = 0;; ++dx) {
+      hs[r * nx + dx] = s, hq[r * nx + dx] = q;
+      if (dx + 1 >= nx) break;
+      const double out = a[dx], in = a[dx + n];
+      s += in - out, q += in * in - out * out;
+    }
+  }
+  corr_.resize(cells);
+  cross_correlate(tmpl_.data(), n, area_.data(), row_len, nx, ny, corr_.data());
+
+  values_.resize(cells);
+  const double inv_nn = 1.0 / static_cast<double>(nn);
+  for (int dx = 0; dx < nx; ++dx) {
+    double s = 0.0, q = 0.0;
+    for (int r = 0; r < n; ++r) s += hs[r * nx + dx], q += hq[r * nx + dx];
+    for (int dy = 0;; ++dy) {
+      const double s_tb = corr_[dy * nx + dx];
+      const double v_b = q - s * s * inv_nn;
+      double csm = 0.0;  // a constant candidate block has no correlation with anything
+      if (v_b > 1e-12 * s_tt) {
+        const double r_coef = s_tb / std::sqrt(s_tt * v_b);
+        const double nmse = std::max(0.0, (s_tt - 2.0 * s_tb + q) / s_tt);
+        csm = r_coef / (1.0 + k * nmse);
+      }
+      values_[dy * nx + dx] = csm;
+      if (dy + 1 >= ny) break;
+      const int out = dy * nx + dx, in = (dy + n) * nx + dx;
+      s += hs[in] - hs[out], q += hq[in] - hq[out];
+    }
+  }
+  return Status::ok;
+}
+
+void CsmSurface::argmax(int* dx, int* dy, double* value) const {
+  const auto it = std::max_element(values_.begin(), values_.end());
+  const int i = static_cast<int>(it - values_.begin());
+  *dx = window_.dx_min + i % window_.width();
+  *dy = window_.dy_min + i / window_.width();
+  *value = *it;
+}
+
+}  // namespace optistrain::match

@@ -1,0 +1,187 @@
+// One point's match (integer CSM search, then sub-pixel fit), and the parallel loop over points.
+#include "optistrain/match/match_points.hpp"
+
+#include <omp.h>
+
+#include <cmath>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "optistrain/match/csm.hpp"
+#include "optistrain/match/subpixel.hpp"
+
+namespace optistrain::match {
+
+void block_origin(double cx, double cy, int n, int* x0, int* y0) {
+  const double half = 0.5 * (n - 1);
+  const double fx = cx - half, fy = cy - half;
+  *x0 = static_cast<int>(std::lround(fx));
+  *y0 = static_cast<int>(std::lround(fy));
+  if (std::abs(fx - *x0) > 1e-6 || std::abs(fy - *y0) > 1e-6)
+    throw std::invalid_argument("block centre (" + std::to_string(cx) + ", " + std::to_string(cy) +
+                                ") is not on the pixel lattice of " + std::to_string(n) +
+                                "-pixel blocks (x0 + (n-1)/2)");
+}
+
+namespace {
+
+// Keys' cubic convolution kernel (a = -0.5): weights of the four samples at floor(p) - 1 .. + 2
+// for a position p with fractional part t.
+void keys_weights(double t, double w[4]) {
+  constexpr double a = -0.5;
+  auto near = [](double s) { return ((a + 2.0) * s - (a + 3.0)) * s * s + 1.0; };           // |s| <= 1
+  auto far = [](double s) { return ((a * s - 5.0 * a) * s + 8.0 * a) * s - 4.0 * a; };     // 1 < |s| < 2
+  w[0] = far(1.0 + t), w[1] = near(t), w[2] = near(1.0 - t), w[3] = far(2.0 - t);
+}
+
+}  // namespace
+
+struct PointMatcher::Impl {
+  Settings settings;
+  CsmSurface surface, residual;
+  GaussianFitter fitter;
+  double patch[25];
+  std::vector<float> shifted, rows_tmp;
+
+  // Samples cur over (n + 2) x (n + 2) pixels at (x0 - 1 + i + ux, y0 - 1 + j + uy), separably
+  // (a uniform shift has the same weights everywhere). False when the taps leave the image.
+  bool resample(const ImageView& cur, int x0, int y0, int n, double ux, double uy) {
+    const int ix = static_cast<int>(std::floor(ux)), iy = static_cast<int>(std::floor(uy));
+    const int m = n + 2, left = x0 - 1 + ix - 1, top = y0 - 1 + iy - 1;
+    if (!cur.contains_rect(left, top, m + 3, m + 3)) return false;
+    double wx[4], wy[4];
+    keys_weights(ux - ix, wx), keys_weights(uy - iy, wy);
+    rows_tmp.resize(static_cast<std::size_t>(m + 3) * m);
+    for (int j = 0; j < m + 3; ++j) {
+      const float* src = cur.row(top + j) + left;
+      float* dst = rows_tmp.data() + static_cast<std::size_t>(j) * m;
+      for (int i = 0; i < m; ++i)
+        dst[i] = static_cast<float>(wx[0] * src[i] + wx[1] * src[i + 1] + wx[2] * src[i + 2] + wx[3] * src[i + 3]);
+    }
+    shifted.resize(static_cast<std::size_t>(m) * m);
+    for (int j = 0; j < m; ++j)
+      for (int i = 0; i < m; ++i) {
+        const float* col = rows_tmp.data() + static_cast<std::size_t>(j) * m + i;
+        shifted[static_cast<std::size_t>(j) * m + i] =
+            static_cast<float>(wy[0] * col[0] + wy[1] * col[m] + wy[2] * col[2 * m] + wy[3] * col[3 * m]);
+      }
+    return true;
+  }
+
+  // Image-shift refinement of the estimate u; false when it could not be applied or diverged
+  // (u is then left as it was).
+  bool refine_by_shifting(const ImageView& ref, const ImageView& cur, int x0, int y0, double* u) {
+    const Settings& s = settings;
+    const int n = s.block;
+    const ImageView block(ref.row(y0) + x0, n, n, ref.stride);
+    double ux = u[0], uy = u[1];
+    for (int it = 0; it < s.shift_iterations; ++it) {
+      if (!resample(cur, x0, y0, n, ux, uy)) break;  // near the border: keep what we have
+      const ImageView area(shifted.data(), n + 2, n + 2);
+      if (residual.evaluate(block, area, 0, 0, n, Window{0, 2, 0, 2}, s.k, -1.0) != Status::ok) return false;
+      for (int i = 0; i < 9; ++i) patch[i] = residual.values()[i];
+      // Near zero offset the closed form is unbiased and less noisy than the 5-parameter fit.
+      const SubpixelEstimate e = gaussian_3point(patch);
+      if (!e.converged) return false;
+      ux += e.dx, uy += e.dy;
+      if (std::abs(ux - u[0]) > 1.0 || std::abs(uy - u[1]) > 1.0) return false;
+      if (std::hypot(e.dx, e.dy) < s.shift_tolerance) break;
+    }
+    u[0] = ux, u[1] = uy;
+    return true;
+  }
+
+  // Copies the K x K neighbourhood of the peak; false when it does not fit in the window.
+  bool gather(int px, int py, int K) {
+    const Window& w = surface.window();
+    const int h = K / 2;
+    if (px - h < w.dx_min || px + h > w.dx_max || py - h < w.dy_min || py + h > w.dy_max) return false;
+    for (int i = 0; i < K; ++i)
+      for (int j = 0; j < K; ++j) patch[i * K + j] = surface.at(px - h + j, py - h + i);
+    return true;
+  }
+};
+
+PointMatcher::PointMatcher(const Settings& s) : impl_(new Impl) { impl_->settings = s; }
+PointMatcher::~PointMatcher() { delete impl_; }
+
+void PointMatcher::match(const ImageView& ref, const ImageView& cur, int x0, int y0, int cx, int cy,
+                         int half, double* u, double* score, std::uint8_t* status) {
+  const Settings& s = impl_->settings;
+  u[0] = cx, u[1] = cy, *score = 0.0;
+  const Window wanted{cx - half, cx + half, cy - half, cy + half};
+  Status st = impl_->surface.evaluate(ref, cur, x0, y0, s.block, wanted, s.k, s.min_std);
+  if (st != Status::ok) {
+    *status = static_cast<std::uint8_t>(st);
+    return;
+  }
+  int px, py;
+  double best;
+  impl_->surface.argmax(&px, &py, &best);
+  u[0] = px, u[1] = py, *score = best;
+  if (!(best > s.min_score)) {
+    *status = static_cast<std::uint8_t>(Status::low_score);
+    return;
+  }
+  // A peak on the edge of what was searched may be the slope of a peak outside it.
+  if (!impl_->gather(px, py, 3)) {
+    *status = static_cast<std::uint8_t>(Status::search_edge);
+    return;
+  }
+  SubpixelEstimate e;
+  switch (s.subpixel) {
+    case Subpixel::none: e.converged = true; break;
+    case Subpixel::gaussian_3point: e = gaussian_3point(impl_->patch); break;
+    case Subpixel::gaussian_lm: {
+      const int K = (s.fit_window == 5 && impl_->gather(px, py, 5)) ? 5 : 3;
+      if (K == 3) impl_->gather(px, py, 3);
+      e = impl_->fitter.fit(impl_->patch, K);
+      if (!e.converged) {  // fall back to the closed form, and say so
+        impl_->gather(px, py, 3);
+        e = gaussian_3point(impl_->patch);
+        st = Status::fit_failed;
+      }
+      break;
+    }
+  }
+  if (!e.converged) {
+    e.dx = e.dy = 0.0;
+    st = Status::fit_failed;
+  }
+  u[0] = px + e.dx, u[1] = py + e.dy;
+  if (st == Status::ok && s.subpixel != Subpixel::none && s.shift_iterations > 0 &&
+      !impl_->refine_by_shifting(ref, cur, x0, y0, u))
+    st = Status::fit_failed;
+  *status = static_cast<std::uint8_t>(st);
+}
+
+void match_points(const ImageView& ref, const ImageView& cur, const double* centres,
+                  const int* search_centres, const std::uint8_t* active, std::size_t n,
+                  const Settings& settings, PointResults out) {
+  // Validate every centre before any work, so a bad one is reported, not half-processed.
+  std::vector<int> origin(2 * n);
+  for (std::size_t i = 0; i < n; ++i)
+    block_origin(centres[2 * i], centres[2 * i + 1], settings.block, &origin[2 * i], &origin[2 * i + 1]);
+
+  const std::ptrdiff_t count = static_cast<std::ptrdiff_t>(n);
+#pragma omp parallel num_threads(settings.threads > 0 ? settings.threads : omp_get_max_threads())
+  {
+    PointMatcher matcher(settings);
+#pragma omp for schedule(dynamic, 16)
+    for (std::ptrdiff_t i = 0; i < count; ++i) {
+      if (active && !active[i]) {
+        out.u[2 * i] = out.u[2 * i + 1] = 0.0;
+        out.score[i] = 0.0;
+        out.status[i] = static_cast<std::uint8_t>(Status::outside);
+        continue;
+      }
+      const int cx = search_centres ? search_centres[2 * i] : 0;
+      const int cy = search_centres ? search_centres[2 * i + 1] : 0;
+      matcher.match(ref, cur, origin[2 * i], origin[2 * i + 1], cx, cy, settings.search, out.u + 2 * i,
+                    out.score + i, out.status + i);
+    }
+  }
+}
+
+}  // namespace optistrain::match

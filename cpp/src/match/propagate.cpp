@@ -1,0 +1,134 @@
+// Seeded propagation (two-image matching): see propagate.hpp for the order of work.
+#include "optistrain/match/propagate.hpp"
+
+#include <omp.h>
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+namespace optistrain::match {
+namespace {
+
+enum : std::uint8_t { kPending = 0, kDone = 1 };
+
+struct Grid {
+  int rows, cols;
+  template <typename Fn>
+  void for_neighbours(std::ptrdiff_t i, Fn fn) const {
+    const int r = static_cast<int>(i / cols), c = static_cast<int>(i % cols);
+    for (int dr = -1; dr <= 1; ++dr)
+      for (int dc = -1; dc <= 1; ++dc) {
+        const int rr = r + dr, cc = c + dc;
+        if ((dr || dc) && rr >= 0 && rr < rows && cc >= 0 && cc < cols)
+          fn(static_cast<std::ptrdiff_t>(rr) * cols + cc);
+      }
+  }
+};
+
+// Seed positions spread evenly over the grid, each moved to the nearest pending point.
+std::vector<std::ptrdiff_t> spread_seeds(const Grid& g, const std::vector<std::uint8_t>& state, int wanted) {
+  std::vector<std::ptrdiff_t> seeds;
+  const int side = std::max(1, static_cast<int>(std::lround(std::sqrt(std::max(1, wanted)))));
+  for (int i = 0; i < side; ++i)
+    for (int j = 0; j < side; ++j) {
+      const double r = (2.0 * i + 1.0) * g.rows / (2.0 * side) - 0.5;
+      const double c = (2.0 * j + 1.0) * g.cols / (2.0 * side) - 0.5;
+      std::ptrdiff_t best = -1;
+      double best_d = 0.0;
+      for (std::ptrdiff_t k = 0; k < static_cast<std::ptrdiff_t>(state.size()); ++k) {
+        if (state[k] != kPending || std::find(seeds.begin(), seeds.end(), k) != seeds.end()) continue;
+        const double dr = static_cast<double>(k / g.cols) - r, dc = static_cast<double>(k % g.cols) - c;
+        const double d = dr * dr + dc * dc;
+        if (best < 0 || d < best_d) best = k, best_d = d;
+      }
+      if (best >= 0) seeds.push_back(best);
+    }
+  std::sort(seeds.begin(), seeds.end());
+  return seeds;
+}
+
+}  // namespace
+
+std::size_t match_propagate(const ImageView& ref, const ImageView& cur, const double* centres, int rows,
+                            int cols, const std::uint8_t* active, const Settings& settings,
+                            const PropagationSettings& prop, PointResults out) {
+  const Grid grid{rows, cols};
+  const std::size_t n = static_cast<std::size_t>(rows) * cols;
+  std::vector<int> origin(2 * n);
+  for (std::size_t i = 0; i < n; ++i)
+    block_origin(centres[2 * i], centres[2 * i + 1], settings.block, &origin[2 * i], &origin[2 * i + 1]);
+
+  std::vector<std::uint8_t> state(n, kPending);
+  for (std::size_t i = 0; i < n; ++i)
+    if (active && !active[i]) {
+      state[i] = kDone;
+      out.u[2 * i] = out.u[2 * i + 1] = 0.0;
+      out.score[i] = 0.0;
+      out.status[i] = static_cast<std::uint8_t>(Status::outside);
+    }
+  auto usable = [&](std::ptrdiff_t k) {
+    return state[k] == kDone && is_valid(static_cast<Status>(out.status[k]));
+  };
+
+  const int threads = settings.threads > 0 ? settings.threads : omp_get_max_threads();
+  std::size_t full_searches = 0;
+  std::vector<std::ptrdiff_t> batch;
+  std::vector<std::uint8_t> fell_back;
+  bool seeding = true;
+  while (true) {
+    // The next batch: seeds, or every pending point touching a usable matched one.
+    if (!seeding) {
+      batch.clear();
+      for (std::ptrdiff_t i = 0; i < static_cast<std::ptrdiff_t>(n); ++i) {
+        if (state[i] != kPending) continue;
+        bool touches = false;
+        grid.for_neighbours(i, [&](std::ptrdiff_t k) { touches = touches || usable(k); });
+        if (touches) batch.push_back(i);
+      }
+    }
+    if (seeding || batch.empty()) {
+      batch = spread_seeds(grid, state, prop.seeds);  // start, or regions no wave can reach
+      if (batch.empty()) break;
+      seeding = true;
+    }
+    fell_back.assign(batch.size(), 0);
+    const std::ptrdiff_t m = static_cast<std::ptrdiff_t>(batch.size());
+#pragma omp parallel num_threads(threads)
+    {
+      PointMatcher matcher(settings);
+#pragma omp for schedule(dynamic, 8)
+      for (std::ptrdiff_t b = 0; b < m; ++b) {
+        const std::ptrdiff_t i = batch[b];
+        double* u = out.u + 2 * i;
+        const int x0 = origin[2 * i], y0 = origin[2 * i + 1];
+        double nb_score = 0.0;
+        std::ptrdiff_t nb = -1;
+        if (!seeding)
+          grid.for_neighbours(i, [&](std::ptrdiff_t k) {
+            if (usable(k) && (nb < 0 || out.score[k] > nb_score)) nb = k, nb_score = out.score[k];
+          });
+        if (nb >= 0) {
+          const int px = static_cast<int>(std::lround(out.u[2 * nb])), py = static_cast<int>(std::lround(out.u[2 * nb + 1]));
+          matcher.match(ref, cur, x0, y0, px, py, prop.local_search, u, out.score + i, out.status + i);
+          const Status st = static_cast<Status>(out.status[i]);
+          if (st == Status::ok || st == Status::fit_failed || st == Status::low_texture || st == Status::outside)
+            if (!(st == Status::ok && out.score[i] < prop.collapse * nb_score)) continue;
+        }
+        // Seed, or the local search collapsed: search the whole window, keep the better peak.
+        double lu[2] = {u[0], u[1]}, lscore = nb >= 0 ? out.score[i] : -2.0;
+        std::uint8_t lstatus = out.status[i];
+        matcher.match(ref, cur, x0, y0, 0, 0, settings.search, u, out.score + i, out.status + i);
+        fell_back[b] = 1;
+        if (lscore > out.score[i] && lstatus == static_cast<std::uint8_t>(Status::ok))
+          u[0] = lu[0], u[1] = lu[1], out.score[i] = lscore, out.status[i] = lstatus;
+      }
+    }
+    // Mark the batch only now: within a wave every point sees the same earlier results.
+    for (std::ptrdiff_t b = 0; b < m; ++b) state[batch[b]] = kDone, full_searches += fell_back[b];
+    seeding = false;
+  }
+  return full_searches;
+}
+
+}  // namespace optistrain::match

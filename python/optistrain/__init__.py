@@ -1,0 +1,13 @@
+"""optistrain: displacement and strain fields from images of strength tests by block matching.
+
+Conventions (``docs/method.md``): image coordinates (x, y) = (column, row) with the origin at the
+centre of the top-left pixel; displacement u = current - reference position; pixel units.
+"""
+
+from . import synthetic
+from .field import Field
+from .matching import match, similarity_map
+from .status import Status
+
+__version__ = "0.1.0"
+__all__ = ["Field", "Status", "match", "similarity_map", "synthetic", "__version__"]

@@ -1,0 +1,62 @@
+"""The result of two-image matching: a displacement field on a grid of points."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field as dataclass_field
+
+import numpy as np
+
+from .status import Status, is_valid
+
+
+@dataclass
+class Field:
+    """Displacement field measured between a reference and a current image.
+
+    Attributes
+    ----------
+    points : (n, 2) float64
+        Block centres (x, y) in the reference image, pixels (x = column, y = row, origin at the
+        centre of the top-left pixel).
+    u : (n, 2) float64
+        Displacement (ux, uy) = current - reference position, pixels. Never NaN: where a point
+        is not valid it holds the best available estimate (or the search centre) and `status`
+        says why.
+    score : (n,) float64
+        CSM at the integer peak (1 = identical blocks).
+    status : (n,) uint8
+        :class:`optistrain.Status` codes.
+    grid_shape : (rows, cols)
+        ``points``, ``u``, ``score`` and ``status`` reshape to this grid, row-major.
+    settings : dict
+        The settings the field was measured with.
+    units : str
+        Unit of `points` and `u` ("px").
+    """
+
+    points: np.ndarray
+    u: np.ndarray
+    score: np.ndarray
+    status: np.ndarray
+    grid_shape: tuple[int, int]
+    settings: dict = dataclass_field(default_factory=dict)
+    units: str = "px"
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(n,) bool: status ``ok`` or ``replaced``."""
+        return is_valid(self.status)
+
+    def grid(self, values: np.ndarray) -> np.ndarray:
+        """Reshape per-point `values` (n, ...) to the grid (rows, cols, ...)."""
+        values = np.asarray(values)
+        return values.reshape(self.grid_shape + values.shape[1:])
+
+    def counts(self) -> dict[str, int]:
+        """Number of points per status name."""
+        return {s.name: int(np.count_nonzero(self.status == s)) for s in Status}
+
+    def __repr__(self) -> str:
+        valid = int(np.count_nonzero(self.valid))
+        return (f"Field({self.grid_shape[0]}x{self.grid_shape[1]} points, {valid}/{len(self.status)} valid, "
+                f"units={self.units!r})")

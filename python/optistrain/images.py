@@ -1,0 +1,81 @@
+"""Validation of input images: what the core accepts, and clear errors for everything else."""
+
+from __future__ import annotations
+
+import numpy as np
+
+ACCEPTED_DTYPES = (np.uint8, np.uint16, np.float32, np.float64)
+
+
+def as_image(img, name: str = "image") -> np.ndarray:
+    """Return `img` as a C-contiguous float32 2-D array, validating it.
+
+    Parameters
+    ----------
+    img : array_like
+        2-D grey-level image, dtype uint8, uint16, float32 or float64. float32 C-contiguous
+        input is returned as is (no copy).
+    name : str
+        Name used in error messages.
+
+    Raises
+    ------
+    TypeError
+        If `img` is not a numpy array of an accepted dtype.
+    ValueError
+        If it is not 2-D, is empty, or holds NaN or infinite values.
+    """
+    if not isinstance(img, np.ndarray):
+        raise TypeError(f"{name} must be a numpy array, got {type(img).__name__}")
+    if img.dtype not in ACCEPTED_DTYPES:
+        raise TypeError(f"{name} must have dtype uint8, uint16, float32 or float64, got {img.dtype}")
+    if img.ndim != 2:
+        extra = " (colour images: convert to grey first)" if img.ndim == 3 else ""
+        raise ValueError(f"{name} must be a 2-D grey-level array, got shape {img.shape}{extra}")
+    if img.size == 0:
+        raise ValueError(f"{name} is empty (shape {img.shape})")
+    if img.dtype.kind == "f" and not np.isfinite(img).all():
+        raise ValueError(f"{name} contains NaN or infinite values")
+    return np.ascontiguousarray(img, dtype=np.float32)
+
+
+def as_pair(ref, cur) -> tuple[np.ndarray, np.ndarray]:
+    """Validate a reference/current pair: both images valid and of the same shape."""
+    a, b = as_image(ref, "ref"), as_image(cur, "cur")
+    if a.shape != b.shape:
+        raise ValueError(f"ref and cur must have the same shape, got {a.shape} and {b.shape}")
+    return a, b
+
+
+def as_roi(roi, shape: tuple[int, int]) -> np.ndarray | None:
+    """Validate an optional region-of-interest mask: a boolean image of the given shape."""
+    if roi is None:
+        return None
+    roi = np.asarray(roi)
+    if roi.dtype != bool:
+        raise TypeError(f"roi must be a boolean array, got dtype {roi.dtype}")
+    if roi.shape != tuple(shape):
+        raise ValueError(f"roi must have the image shape {tuple(shape)}, got {roi.shape}")
+    return roi
+
+
+def match_brightness(ref: np.ndarray, cur: np.ndarray, roi: np.ndarray | None = None) -> np.ndarray:
+    """Map `cur`'s grey levels linearly onto `ref`'s: same mean and standard deviation.
+
+    A global lighting change (gain and offset) between the two images leaves R unchanged but
+    shifts and reshapes the NMSE term of the CSM, which biases the sub-pixel peak; removing it
+    first keeps the brightness-change case as accurate as the plain one. Statistics are taken
+    over `roi` when given.
+
+    Returns
+    -------
+    float32 ndarray
+        A new image (`cur` itself is not modified).
+    """
+    sel = (slice(None),) if roi is None else (roi,)
+    r, c = ref[sel].astype(np.float64), cur[sel].astype(np.float64)
+    c_std = c.std()
+    if not c_std > 0:
+        return cur
+    gain = r.std() / c_std
+    return ((cur - np.float32(c.mean())) * np.float32(gain) + np.float32(r.mean())).astype(np.float32)

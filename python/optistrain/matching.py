@@ -1,0 +1,228 @@
+"""Two-image matching (method.md §2-§5): CSM integer search, Gaussian sub-pixel fit, vector
+post-processing. The computation is in the C++ core; this module validates, sets defaults and
+assembles the :class:`~optistrain.Field`."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import _core
+from .field import Field
+from .grid import block_grid, default_block, inside_roi
+from .images import as_pair, as_roi, match_brightness
+
+SUBPIXEL = {
+    "gaussian": _core.Subpixel.gaussian_lm,
+    "gaussian_3point": _core.Subpixel.gaussian_3point,
+    "none": _core.Subpixel.none,
+}
+OUTLIERS = ("rms", "median", None)
+STRATEGIES = ("full", "propagate")
+
+
+def _positive_int(name: str, value, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    return int(value)
+
+
+def _finite(name: str, value, minimum: float | None = None) -> float:
+    value = float(value)
+    if not np.isfinite(value) or (minimum is not None and value < minimum):
+        raise ValueError(f"{name} must be a finite number" + (f" >= {minimum}" if minimum is not None else "")
+                         + f", got {value}")
+    return value
+
+
+def _threads(threads) -> int:
+    return 0 if threads is None else _positive_int("threads", threads)
+
+
+def default_min_std(ref: np.ndarray) -> float:
+    """Texture threshold: 0.3 % of the reference image's grey-level range (0.77 levels for 8-bit)."""
+    lo, hi = np.percentile(ref, [0.5, 99.5])
+    return 0.003 * float(hi - lo)
+
+
+def _settings(ref, block, search, k, subpixel, fit_window, shift_iterations, min_std, min_score,
+              threads) -> _core.MatchSettings:
+    s = _core.MatchSettings()
+    s.block = _positive_int("block", block, 3)
+    s.search = _positive_int("search", search, 0)
+    s.k = _finite("k", k, 0.0)
+    if subpixel not in SUBPIXEL:
+        raise ValueError(f"subpixel must be one of {sorted(SUBPIXEL)}, got {subpixel!r}")
+    s.subpixel = SUBPIXEL[subpixel]
+    if fit_window not in (3, 5):
+        raise ValueError(f"fit_window must be 3 or 5, got {fit_window!r}")
+    s.fit_window = int(fit_window)
+    s.shift_iterations = _positive_int("shift_iterations", shift_iterations, 0)
+    s.min_std = default_min_std(ref) if min_std is None else _finite("min_std", min_std, 0.0)
+    s.min_score = _finite("min_score", min_score)
+    s.threads = _threads(threads)
+    return s
+
+
+def match(ref, cur, block: int | None = None, step: int | None = None, search: int = 16, *,
+          k: float = 0.2, subpixel: str = "gaussian", fit_window: int = 3, shift_iterations: int = 2, strategy: str = "full",
+          roi=None, normalize: bool = True, search_centres=None, outliers: str | None = "rms", outlier_factor: float = 0.5,
+          outlier_floor: float = 1.0, median_threshold: float = 2.0, median_eps: float = 0.1,
+          smooth: float = 0.5, min_std: float | None = None, min_score: float = 0.5,
+          seeds: int = 9, local_search: int = 3, collapse: float = 0.75,
+          threads: int | None = None) -> Field:
+    """Measure the displacement field between two images by block matching.
+
+    Blocks of ``block`` x ``block`` pixels on a grid of spacing ``step`` in `ref` are searched for in
+    `cur` over every integer displacement within ``±search`` pixels, scored with the combined
+    similarity metric CSM = R / (1 + k NMSE); the integer peak is refined by a 2-D Gaussian
+    Levenberg-Marquardt fit; anomalous vectors are replaced and the field is smoothed
+    (``../shared/docs/method.md`` §2-§5).
+
+    Parameters
+    ----------
+    ref, cur : (H, W) ndarray
+        Reference and current images: uint8, uint16, float32 or float64, same shape.
+    block : int, optional
+        Block side, pixels. Default by image size: 16 (<= 1 Mpx), 32 (<= 5 Mpx), 64 above.
+    step : int, optional
+        Grid spacing, pixels. Default ``block // 2``.
+    search : int
+        Half-width of the integer search window, pixels: displacements ``-search..search`` around
+        each point's search centre.
+    k : float
+        CSM weight of the NMSE term; 0 gives plain zero-normalised correlation.
+    subpixel : {"gaussian", "gaussian_3point", "none"}
+        Sub-pixel estimator: the paper's 2-D Gaussian LM fit, the closed-form separable 3-point
+        Gaussian, or the integer peak only.
+    fit_window : {3, 5}
+        Side of the CSM neighbourhood the Gaussian is fitted to.
+    shift_iterations : int
+        Image-shift refinement after the fit: the current block is resampled (Keys bicubic) at
+        the estimated sub-pixel position and the 3x3 CSM Gaussian fit repeated on the residual, at
+        most this many times (stopping when the correction is below 0.001 px). The Gaussian fit is
+        most accurate near zero offset, so this removes most of its peak-locking bias. 0 gives the
+        paper's method exactly.
+    strategy : {"full", "propagate"}
+        ``"full"`` searches the whole window at every point. ``"propagate"`` does that at a few
+        seeds only, then searches each point within ``±local_search`` of its best-scoring matched
+        neighbour's displacement, with a full search where the score collapses (below ``collapse``
+        times the neighbour's). Much faster; the same result wherever the field is continuous.
+    roi : (H, W) bool ndarray, optional
+        Region of interest: only blocks whose centre pixel is in it are measured; the others get
+        status ``outside``.
+    normalize : bool
+        Map `cur`'s grey levels linearly onto `ref`'s (same global mean and standard deviation,
+        over `roi` if given) before matching, so that a lighting change does not bias the NMSE
+        term of the CSM. R, and so CSM for identical lighting, is unaffected.
+    search_centres : (n, 2) array_like, optional
+        Per-point integer displacement (pixels) each search window is centred on (a prediction);
+        rounded to integers. Default zero. Only with ``strategy="full"``.
+    outliers : {"rms", "median", None}
+        Anomalous-vector replacement: the paper's neighbour-RMS test (``outlier_factor``,
+        ``outlier_floor`` px, see ``optistrain.filters``), the normalised median test
+        (``median_threshold``, ``median_eps`` px), or none.
+    smooth : float
+        Standard deviation of the Gaussian smoothing of the field, in grid units; 0 turns it off.
+    min_std : float, optional
+        Blocks whose grey-level standard deviation is at most this are ``low_texture``.
+        Default 0.3 % of the reference image's grey-level range.
+    min_score : float
+        Peaks with CSM below this are ``low_score``.
+    seeds, local_search, collapse
+        Settings of ``strategy="propagate"``.
+    threads : int, optional
+        OpenMP threads (default: all). Results do not depend on it.
+
+    Returns
+    -------
+    Field
+        Points, displacements (pixels), CSM scores and status codes.
+    """
+    ref, cur = as_pair(ref, cur)
+    block = default_block(ref.shape) if block is None else _positive_int("block", block, 3)
+    step = max(1, block // 2) if step is None else _positive_int("step", step)
+    settings = _settings(ref, block, search, k, subpixel, fit_window, shift_iterations, min_std, min_score,
+                         threads)
+    if strategy not in STRATEGIES:
+        raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
+    if outliers not in OUTLIERS:
+        raise ValueError(f"outliers must be one of {OUTLIERS}, got {outliers!r}")
+    smooth = _finite("smooth", smooth, 0.0)
+    roi = as_roi(roi, ref.shape)
+    if normalize:
+        cur = match_brightness(ref, cur, roi)
+
+    centres, grid_shape = block_grid(ref.shape, block, step)
+    active = inside_roi(centres, roi)
+    if strategy == "full":
+        if search_centres is not None:
+            search_centres = np.asarray(search_centres, dtype=np.float64)
+            if search_centres.shape != centres.shape or not np.isfinite(search_centres).all():
+                raise ValueError(f"search_centres must be a finite ({len(centres)}, 2) array")
+            search_centres = np.ascontiguousarray(np.rint(search_centres), dtype=np.int32)
+        u, score, status = _core.match_points(ref, cur, centres, search_centres, active, settings)
+    else:
+        if search_centres is not None:
+            raise ValueError('search_centres is only used with strategy="full"')
+        prop = _core.PropagationSettings()
+        prop.seeds = _positive_int("seeds", seeds)
+        prop.local_search = _positive_int("local_search", local_search)
+        prop.collapse = _finite("collapse", collapse, 0.0)
+        u, score, status, _ = _core.match_propagate(ref, cur, centres, *grid_shape, active, settings, prop)
+
+    rows, cols = grid_shape
+    if outliers == "rms":
+        _core.replace_anomalous_rms(u, status, rows, cols, _finite("outlier_factor", outlier_factor, 0.0),
+                                    _finite("outlier_floor", outlier_floor, 0.0), 3)
+    elif outliers == "median":
+        _core.replace_normalized_median(u, status, rows, cols, _finite("median_threshold", median_threshold, 0.0),
+                                        _finite("median_eps", median_eps, 0.0), 3)
+    _core.gaussian_smooth(u, status, rows, cols, smooth)
+
+    record = dict(block=block, step=step, search=int(search), k=float(k), subpixel=subpixel,
+                  fit_window=int(fit_window), shift_iterations=int(shift_iterations), normalize=bool(normalize), strategy=strategy, outliers=outliers, smooth=smooth,
+                  min_std=settings.min_std, min_score=float(min_score), roi=roi is not None)
+    return Field(points=centres, u=u, score=score, status=status, grid_shape=grid_shape, settings=record)
+
+
+def similarity_map(ref, cur, point, block: int = 32, search: int = 8, *, k: float = 0.2) -> np.ndarray:
+    """CSM of one reference block for every integer displacement of a square window.
+
+    Parameters
+    ----------
+    ref, cur : (H, W) ndarray
+        Reference and current images (as for :func:`match`).
+    point : (x, y)
+        Block centre in `ref`, pixels; rounded to the nearest block lattice position
+        (top-left pixel ``round(x - (block - 1) / 2)``).
+    block : int
+        Block side, pixels.
+    search : int
+        Half-width of the window: displacements ``-search..search``.
+    k : float
+        CSM weight of the NMSE term.
+
+    Returns
+    -------
+    (2 search + 1, 2 search + 1) float64
+        ``s[dy + search, dx + search]`` = CSM at displacement (dx, dy). Candidates whose block leaves
+        `cur` are NaN (they have no value); a textureless or outside reference block raises.
+    """
+    ref, cur = as_pair(ref, cur)
+    block = _positive_int("block", block, 3)
+    search = _positive_int("search", search, 0)
+    x, y = (float(v) for v in point)
+    x0 = int(np.floor(x - (block - 1) / 2 + 0.5))
+    y0 = int(np.floor(y - (block - 1) / 2 + 0.5))
+    values, (dx0, dx1, dy0, dy1), status = _core.csm_surface(ref, cur, x0, y0, block, -search, search,
+                                                             -search, search, _finite("k", k, 0.0), 0.0)
+    if status == int(_core.Status.outside):
+        raise ValueError(f"block of {block} px at {tuple(point)} is outside the images, "
+                         f"or none of its candidates is inside {cur.shape}")
+    if status == int(_core.Status.low_texture):
+        raise ValueError(f"block at {tuple(point)} has no texture (zero variance): CSM is undefined")
+    out = np.full((2 * search + 1, 2 * search + 1), np.nan)
+    out[dy0 + search:dy1 + search + 1, dx0 + search:dx1 + search + 1] = values
+    return out
