@@ -139,6 +139,8 @@ PYBIND11_MODULE(_core, m) {
       .def_readwrite("fit_window", &match::Settings::fit_window)
       .def_readwrite("shift_iterations", &match::Settings::shift_iterations)
       .def_readwrite("shift_tolerance", &match::Settings::shift_tolerance)
+      .def_readwrite("gain", &match::Settings::gain)
+      .def_readwrite("offset", &match::Settings::offset)
       .def_readwrite("min_std", &match::Settings::min_std)
       .def_readwrite("min_score", &match::Settings::min_score)
       .def_readwrite("threads", &match::Settings::threads);

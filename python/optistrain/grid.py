@@ -15,7 +15,11 @@ def default_block(shape: tuple[int, int]) -> int:
     return 16
 
 
-def block_grid(shape: tuple[int, int], block: int, step: int) -> tuple[np.ndarray, tuple[int, int]]:
+DEFAULT_MARGIN = 4
+
+
+def block_grid(shape: tuple[int, int], block: int, step: int,
+               margin: int = DEFAULT_MARGIN) -> tuple[np.ndarray, tuple[int, int]]:
     """Centres of the blocks that fit in an image, on a regular grid centred in it.
 
     Parameters
@@ -24,6 +28,10 @@ def block_grid(shape: tuple[int, int], block: int, step: int) -> tuple[np.ndarra
         Image shape, pixels.
     block, step : int
         Block side and grid spacing, pixels.
+    margin : int
+        Pixels kept free between the blocks and the image border. A block touching the border
+        has no candidate on its outer side, so its peak cannot be fitted there (``search_edge``);
+        the default 4 px leaves room for the 3x3 fit and the bicubic shift refinement.
 
     Returns
     -------
@@ -33,10 +41,13 @@ def block_grid(shape: tuple[int, int], block: int, step: int) -> tuple[np.ndarra
         Points reshape to this grid, row-major.
     """
     height, width = shape
+    margin = max(0, int(margin))
+    if block + 2 * margin > min(width, height):
+        margin = 0  # tiny images: use every pixel rather than refuse
     if block > width or block > height:
         raise ValueError(f"block={block} px does not fit in an image of shape {tuple(shape)}")
-    cols = (width - block) // step + 1
-    rows = (height - block) // step + 1
+    cols = (width - 2 * margin - block) // step + 1
+    rows = (height - 2 * margin - block) // step + 1
     x_start = (width - block - (cols - 1) * step) // 2
     y_start = (height - block - (rows - 1) * step) // 2
     half = (block - 1) / 2.0

@@ -59,23 +59,21 @@ def as_roi(roi, shape: tuple[int, int]) -> np.ndarray | None:
     return roi
 
 
-def match_brightness(ref: np.ndarray, cur: np.ndarray, roi: np.ndarray | None = None) -> np.ndarray:
-    """Map `cur`'s grey levels linearly onto `ref`'s: same mean and standard deviation.
+def brightness_map(ref: np.ndarray, cur: np.ndarray, roi: np.ndarray | None = None) -> tuple[float, float]:
+    """Linear grey-level map ``b -> gain * b + offset`` that gives `cur` the mean and standard
+    deviation of `ref` (over `roi` when given).
 
     A global lighting change (gain and offset) between the two images leaves R unchanged but
-    shifts and reshapes the NMSE term of the CSM, which biases the sub-pixel peak; removing it
-    first keeps the brightness-change case as accurate as the plain one. Statistics are taken
-    over `roi` when given.
-
-    Returns
-    -------
-    float32 ndarray
-        A new image (`cur` itself is not modified).
+    shifts and reshapes the NMSE term of the CSM, which biases the sub-pixel peak; the core
+    applies this map as it reads blocks, so the brightness-change case is as accurate as the
+    plain one. A constant `cur` gives the identity.
     """
-    sel = (slice(None),) if roi is None else (roi,)
-    r, c = ref[sel].astype(np.float64), cur[sel].astype(np.float64)
-    c_std = c.std()
+    r = ref if roi is None else ref[roi]
+    c = cur if roi is None else cur[roi]
+    if r.size == 0:
+        raise ValueError("roi selects no pixel")
+    c_mean, c_std = float(c.mean(dtype=np.float64)), float(c.std(dtype=np.float64))
     if not c_std > 0:
-        return cur
-    gain = r.std() / c_std
-    return ((cur - np.float32(c.mean())) * np.float32(gain) + np.float32(r.mean())).astype(np.float32)
+        return 1.0, 0.0
+    gain = float(r.std(dtype=np.float64)) / c_std
+    return gain, float(r.mean(dtype=np.float64)) - gain * c_mean

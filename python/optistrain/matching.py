@@ -8,8 +8,9 @@ import numpy as np
 
 from . import _core
 from .field import Field
+from .filters import replace_outliers_arrays
 from .grid import block_grid, default_block, inside_roi
-from .images import as_pair, as_roi, match_brightness
+from .images import as_pair, as_roi, brightness_map
 
 SUBPIXEL = {
     "gaussian": _core.Subpixel.gaussian_lm,
@@ -42,7 +43,7 @@ def _threads(threads) -> int:
 
 def default_min_std(ref: np.ndarray) -> float:
     """Texture threshold: 0.3 % of the reference image's grey-level range (0.77 levels for 8-bit)."""
-    lo, hi = np.percentile(ref, [0.5, 99.5])
+    lo, hi = np.percentile(ref[::4, ::4], [0.5, 99.5])  # a subsample is plenty for a range
     return 0.003 * float(hi - lo)
 
 
@@ -70,7 +71,7 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
           roi=None, normalize: bool = True, search_centres=None, outliers: str | None = "rms", outlier_factor: float = 0.5,
           outlier_floor: float = 1.0, median_threshold: float = 2.0, median_eps: float = 0.1,
           smooth: float = 0.5, min_std: float | None = None, min_score: float = 0.5,
-          seeds: int = 9, local_search: int = 3, collapse: float = 0.75,
+          seeds: int = 9, local_search: int = 2, collapse: float = 0.75,
           threads: int | None = None) -> Field:
     """Measure the displacement field between two images by block matching.
 
@@ -121,8 +122,8 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
         rounded to integers. Default zero. Only with ``strategy="full"``.
     outliers : {"rms", "median", None}
         Anomalous-vector replacement: the paper's neighbour-RMS test (``outlier_factor``,
-        ``outlier_floor`` px, see ``optistrain.filters``), the normalised median test
-        (``median_threshold``, ``median_eps`` px), or none.
+        ``outlier_floor`` px), the normalised median test (``median_threshold``, ``median_eps``
+        px), or none. See :func:`optistrain.filters.replace_outliers` for the exact rules.
     smooth : float
         Standard deviation of the Gaussian smoothing of the field, in grid units; 0 turns it off.
     min_std : float, optional
@@ -152,7 +153,7 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
     smooth = _finite("smooth", smooth, 0.0)
     roi = as_roi(roi, ref.shape)
     if normalize:
-        cur = match_brightness(ref, cur, roi)
+        settings.gain, settings.offset = brightness_map(ref, cur, roi)
 
     centres, grid_shape = block_grid(ref.shape, block, step)
     active = inside_roi(centres, roi)
@@ -172,14 +173,10 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
         prop.collapse = _finite("collapse", collapse, 0.0)
         u, score, status, _ = _core.match_propagate(ref, cur, centres, *grid_shape, active, settings, prop)
 
-    rows, cols = grid_shape
-    if outliers == "rms":
-        _core.replace_anomalous_rms(u, status, rows, cols, _finite("outlier_factor", outlier_factor, 0.0),
-                                    _finite("outlier_floor", outlier_floor, 0.0), 3)
-    elif outliers == "median":
-        _core.replace_normalized_median(u, status, rows, cols, _finite("median_threshold", median_threshold, 0.0),
-                                        _finite("median_eps", median_eps, 0.0), 3)
-    _core.gaussian_smooth(u, status, rows, cols, smooth)
+    if outliers is not None:
+        replace_outliers_arrays(u, status, grid_shape, outliers, factor=outlier_factor, floor=outlier_floor,
+                                threshold=median_threshold, eps=median_eps)
+    _core.gaussian_smooth(u, status, *grid_shape, smooth)
 
     record = dict(block=block, step=step, search=int(search), k=float(k), subpixel=subpixel,
                   fit_window=int(fit_window), shift_iterations=int(shift_iterations), normalize=bool(normalize), strategy=strategy, outliers=outliers, smooth=smooth,

@@ -1,7 +1,8 @@
-// Direct cross-correlation kernel. Candidate columns run innermost in fixed-width groups so
-// that GCC vectorises them without reassociating sums (no -ffast-math needed), and two candidate
-// rows share each loaded area vector (register blocking: every load feeds two FMAs).
-// A portable (x86-64 baseline) build dispatches at run time to AVX-512 / AVX2 clones.
+// Direct cross-correlation kernel. Candidate columns run innermost in groups of 8 lanes held in
+// explicit vector registers (GCC vector extensions), and two candidate rows share each loaded
+// area vector (register blocking: every load feeds two FMAs). No sum is reassociated, so no
+// -ffast-math is needed. A portable (x86-64 baseline) build dispatches at run time to AVX-512
+// and AVX2 clones of the kernel; elsewhere the same code compiles to the target's vectors.
 #include "optistrain/match/correlate.hpp"
 
 #include <cstring>
@@ -10,63 +11,69 @@ namespace optistrain::match {
 namespace {
 
 #define OPTISTRAIN_INLINE inline __attribute__((always_inline))
+#pragma GCC diagnostic ignored "-Wpsabi"  // vectors never cross a non-inlined call boundary
 
-// Adds template rows to W accumulators of one candidate row: acc[k] += sum_c t[c] * s[c + k].
-template <int W>
-OPTISTRAIN_INLINE void accumulate_row(const float* t, const float* s, int n, float* acc) {
-  for (int c = 0; c < n; ++c) {
-    const float v = t[c];
-    for (int k = 0; k < W; ++k) acc[k] += v * s[c + k];
-  }
+typedef float v8 __attribute__((vector_size(32)));  // one group of kCorrelateLanes candidates
+static_assert(kCorrelateLanes == 8, "the kernel's vectors hold 8 candidates");
+
+OPTISTRAIN_INLINE v8 load(const float* p) {
+  v8 v;
+  std::memcpy(&v, p, sizeof v);  // unaligned load
+  return v;
 }
+OPTISTRAIN_INLINE v8 splat(float x) { return v8{} + x; }
 
-// Two template rows against one area row: acc0 gets t0, acc1 gets t1, from the same loads.
-template <int W>
-OPTISTRAIN_INLINE void accumulate_row2(const float* t0, const float* t1, const float* s, int n,
-                                       float* acc0, float* acc1) {
-  for (int c = 0; c < n; ++c) {
-    const float v0 = t0[c], v1 = t1[c];
-    for (int k = 0; k < W; ++k) {
-      const float x = s[c + k];
-      acc0[k] += v0 * x;
-      acc1[k] += v1 * x;
+// V groups of 8 candidate columns starting at d0, candidate rows dy and dy + 1. Area row y
+// (counted from dy) pairs with template row y for dy and template row y - 1 for dy + 1.
+template <int V>
+OPTISTRAIN_INLINE void correlate_two_rows(const float* tmpl, int n, const float* area, std::ptrdiff_t stride,
+                                          float* out0, float* out1) {
+  v8 a0[V], a1[V];
+#pragma GCC unroll 8
+  for (int k = 0; k < V; ++k) a0[k] = v8{}, a1[k] = v8{};
+  for (int y = 0; y <= n; ++y) {
+    const float* s = area + y * stride;
+    const float* t0 = tmpl + y * n;        // valid while y < n
+    const float* t1 = tmpl + (y - 1) * n;  // valid from y >= 1
+    if (y == 0 || y == n) {
+      const float* t = y == 0 ? t0 : t1;
+      v8* a = y == 0 ? a0 : a1;
+      for (int c = 0; c < n; ++c) {
+        const v8 b = splat(t[c]);
+#pragma GCC unroll 8
+        for (int k = 0; k < V; ++k) a[k] += b * load(s + c + 8 * k);
+      }
+      continue;
+    }
+    for (int c = 0; c < n; ++c) {
+      const v8 b0 = splat(t0[c]), b1 = splat(t1[c]);
+#pragma GCC unroll 8
+      for (int k = 0; k < V; ++k) {
+        const v8 x = load(s + c + 8 * k);
+        a0[k] += b0 * x;
+        a1[k] += b1 * x;
+      }
     }
   }
+  std::memcpy(out0, a0, sizeof a0);
+  std::memcpy(out1, a1, sizeof a1);
 }
 
-// Candidate rows dy and dy + 1, columns d0 .. d0 + W - 1. Area row y (relative to dy) pairs
-// with template row y for dy and template row y - 1 for dy + 1.
-template <int W>
-OPTISTRAIN_INLINE void correlate_two_rows(const float* tmpl, int n, const float* area,
-                                          std::ptrdiff_t stride, int dy, int d0, float* out0,
-                                          float* out1) {
-  float acc0[W] = {}, acc1[W] = {};
-  const float* s = area + static_cast<std::ptrdiff_t>(dy) * stride + d0;
-  accumulate_row<W>(tmpl, s, n, acc0);
-  for (int y = 1; y < n; ++y)
-    accumulate_row2<W>(tmpl + y * n, tmpl + (y - 1) * n, s + y * stride, n, acc0, acc1);
-  accumulate_row<W>(tmpl + (n - 1) * n, s + n * stride, n, acc1);
-  std::memcpy(out0, acc0, sizeof acc0);
-  std::memcpy(out1, acc1, sizeof acc1);
-}
-
-template <int W>
-OPTISTRAIN_INLINE void correlate_one_row(const float* tmpl, int n, const float* area,
-                                         std::ptrdiff_t stride, int dy, int d0, float* out) {
-  float acc[W] = {};
-  const float* s = area + static_cast<std::ptrdiff_t>(dy) * stride + d0;
-  for (int y = 0; y < n; ++y) accumulate_row<W>(tmpl + y * n, s + y * stride, n, acc);
-  std::memcpy(out, acc, sizeof acc);
-}
-
-// Column groups of 32 where they fit, then of 8 (kCorrelateLanes): wide groups amortise the
-// template broadcasts, narrow ones keep the padding waste below 8 columns.
-template <typename Fn32, typename Fn8>
-OPTISTRAIN_INLINE void for_each_group(int dx_count, Fn32 wide, Fn8 narrow) {
-  const int padded = (dx_count + kCorrelateLanes - 1) / kCorrelateLanes * kCorrelateLanes;
-  int d0 = 0;
-  for (; d0 + 32 <= padded; d0 += 32) wide(d0);
-  for (; d0 < padded; d0 += 8) narrow(d0);
+template <int V>
+OPTISTRAIN_INLINE void correlate_one_row(const float* tmpl, int n, const float* area, std::ptrdiff_t stride,
+                                         float* out) {
+  v8 a[V];
+#pragma GCC unroll 8
+  for (int k = 0; k < V; ++k) a[k] = v8{};
+  for (int y = 0; y < n; ++y) {
+    const float* s = area + y * stride;
+    for (int c = 0; c < n; ++c) {
+      const v8 b = splat(tmpl[y * n + c]);
+#pragma GCC unroll 8
+      for (int k = 0; k < V; ++k) a[k] += b * load(s + c + 8 * k);
+    }
+  }
+  std::memcpy(out, a, sizeof a);
 }
 
 }  // namespace
@@ -74,31 +81,38 @@ OPTISTRAIN_INLINE void for_each_group(int dx_count, Fn32 wide, Fn8 narrow) {
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
 __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
 #endif
-void cross_correlate(const float* tmpl, int n, const float* area, std::ptrdiff_t stride,
-                     int dx_count, int dy_count, float* out) {
-  float row0[32], row1[32];
-  auto store = [&](const float* src, int dy, int d0, int w) {
-    const int m = (d0 + w <= dx_count) ? w : dx_count - d0;
+void cross_correlate(const float* tmpl, int n, const float* area, std::ptrdiff_t stride, int dx_count,
+                     int dy_count, float* out) {
+  const int groups = (dx_count + kCorrelateLanes - 1) / kCorrelateLanes;
+  float row0[48], row1[48];
+  auto store = [&](const float* src, int dy, int d0, int width) {
+    const int m = d0 + width <= dx_count ? width : dx_count - d0;
     std::memcpy(out + static_cast<std::ptrdiff_t>(dy) * dx_count + d0, src, sizeof(float) * m);
   };
-  int dy = 0;
-  for (; dy + 1 < dy_count; dy += 2) {
-    for_each_group(
-        dx_count,
-        [&](int d0) {
-          correlate_two_rows<32>(tmpl, n, area, stride, dy, d0, row0, row1);
-          store(row0, dy, d0, 32), store(row1, dy + 1, d0, 32);
-        },
-        [&](int d0) {
-          correlate_two_rows<8>(tmpl, n, area, stride, dy, d0, row0, row1);
-          store(row0, dy, d0, 8), store(row1, dy + 1, d0, 8);
-        });
-  }
-  if (dy < dy_count) {
-    for_each_group(
-        dx_count,
-        [&](int d0) { correlate_one_row<32>(tmpl, n, area, stride, dy, d0, row0), store(row0, dy, d0, 32); },
-        [&](int d0) { correlate_one_row<8>(tmpl, n, area, stride, dy, d0, row0), store(row0, dy, d0, 8); });
+  // All groups of a candidate row in one pass where they fit in registers (up to 6 groups,
+  // i.e. search windows up to +-23 px), else passes of 4 groups and a remainder.
+  for (int dy = 0; dy < dy_count; dy += 2) {
+    const float* rows = area + static_cast<std::ptrdiff_t>(dy) * stride;
+    const bool pair = dy + 1 < dy_count;
+    for (int g = 0; g < groups;) {
+      const int left = groups - g;
+      const int v = left <= 6 ? left : 4;
+      switch (v) {
+#define OPTISTRAIN_CASE(V)                                                              \
+  case V:                                                                              \
+    if (pair)                                                                          \
+      correlate_two_rows<V>(tmpl, n, rows + 8 * g, stride, row0, row1);                \
+    else                                                                               \
+      correlate_one_row<V>(tmpl, n, rows + 8 * g, stride, row0);                       \
+    break;
+        OPTISTRAIN_CASE(1) OPTISTRAIN_CASE(2) OPTISTRAIN_CASE(3) OPTISTRAIN_CASE(4) OPTISTRAIN_CASE(5)
+        OPTISTRAIN_CASE(6)
+#undef OPTISTRAIN_CASE
+      }
+      store(row0, dy, 8 * g, 8 * v);
+      if (pair) store(row1, dy + 1, 8 * g, 8 * v);
+      g += v;
+    }
   }
 }
 

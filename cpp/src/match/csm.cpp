@@ -15,26 +15,48 @@
 namespace optistrain::match {
 
 Status CsmSurface::evaluate(const ImageView& ref, const ImageView& cur, int x0, int y0, int n,
-                            const Window& wanted, double k, double min_std) {
+                            const Window& wanted, double k, double min_std, double gain, double offset) {
+  const Status st = set_block(ref, x0, y0, n, min_std);
+  return st == Status::ok ? search(cur, x0, y0, wanted, k, gain, offset) : st;
+}
+
+Status CsmSurface::set_block(const ImageView& ref, int x0, int y0, int n, double min_std) {
   window_ = Window{};
   values_.clear();
+  n_ = 0;
   if (n <= 0 || !ref.contains_rect(x0, y0, n, n)) return Status::outside;
 
-  // Reference block: mean and variance in double, zero-mean template in float.
+  // Mean and variance in double, zero-mean template in float.
   const std::size_t nn = static_cast<std::size_t>(n) * n;
   tmpl_.resize(nn);
   double sum = 0.0;
-  for (int r = 0; r < n; ++r)
-    for (int c = 0; c < n; ++c) sum += ref.at(x0 + c, y0 + r);
+  for (int r = 0; r < n; ++r) {
+    const float* row = ref.row(y0 + r) + x0;
+    for (int c = 0; c < n; ++c) sum += row[c];
+  }
   const double mean = sum / static_cast<double>(nn);
   double s_tt = 0.0;
-  for (int r = 0; r < n; ++r)
+  for (int r = 0; r < n; ++r) {
+    const float* row = ref.row(y0 + r) + x0;
     for (int c = 0; c < n; ++c) {
-      const double t = ref.at(x0 + c, y0 + r) - mean;
+      const double t = row[c] - mean;
       tmpl_[r * n + c] = static_cast<float>(t);
       s_tt += t * t;
     }
+  }
   if (!(s_tt > 0.0) || std::sqrt(s_tt / static_cast<double>(nn)) <= min_std) return Status::low_texture;
+  n_ = n, mean_ = mean, s_tt_ = s_tt;
+  return Status::ok;
+}
+
+Status CsmSurface::search(const ImageView& cur, int x0, int y0, const Window& wanted, double k, double gain,
+                          double offset) {
+  window_ = Window{};
+  values_.clear();
+  if (n_ <= 0) return Status::low_texture;
+  const int n = n_;
+  const double mean = mean_, s_tt = s_tt_;
+  const std::size_t nn = static_cast<std::size_t>(n) * n;
 
   // Keep only candidates whose block lies inside the current image.
   Window w = wanted;
@@ -46,23 +68,24 @@ Status CsmSurface::evaluate(const ImageView& ref, const ImageView& cur, int x0, 
   window_ = w;
   const int nx = w.width(), ny = w.height();
 
-  // Search area, shifted by the template mean and zero-padded to whole lane groups.
+  // Search area, photometrically mapped, shifted by the template mean and zero-padded to whole lane groups.
   const int area_rows = n + ny - 1, area_cols = n + nx - 1;
   const int row_len = correlate_row_length(n, nx);
-  area_.assign(static_cast<std::size_t>(area_rows) * row_len, 0.0f);
-  const float fmean = static_cast<float>(mean);
+  area_.resize(static_cast<std::size_t>(area_rows) * row_len);
+  const float fgain = static_cast<float>(gain), fshift = static_cast<float>(offset - mean);
   for (int r = 0; r < area_rows; ++r) {
     const float* src = cur.row(y0 + w.dy_min + r) + x0 + w.dx_min;
     float* dst = area_.data() + static_cast<std::size_t>(r) * row_len;
-    for (int c = 0; c < area_cols; ++c) dst[c] = src[c] - fmean;
+    for (int c = 0; c < area_cols; ++c) dst[c] = fgain * src[c] + fshift;
+    std::fill(dst + area_cols, dst + row_len, 0.0f);
   }
 
   // Sliding n x n box sums of b' and b'^2 for every candidate: rows first, then columns.
   const std::size_t cells = static_cast<std::size_t>(nx) * ny;
   std::vector<double>& hs = box_sum_;  // horizontal sums, area_rows x nx, then reused
   std::vector<double>& hq = box_sq_;
-  hs.assign(static_cast<std::size_t>(area_rows) * nx, 0.0);
-  hq.assign(static_cast<std::size_t>(area_rows) * nx, 0.0);
+  hs.resize(static_cast<std::size_t>(area_rows) * nx);  // every entry is written below
+  hq.resize(static_cast<std::size_t>(area_rows) * nx);
   for (int r = 0; r < area_rows; ++r) {
     const float* a = area_.data() + static_cast<std::size_t>(r) * row_len;
     double s = 0.0, q = 0.0;
@@ -77,25 +100,31 @@ Status CsmSurface::evaluate(const ImageView& ref, const ImageView& cur, int x0, 
   corr_.resize(cells);
   cross_correlate(tmpl_.data(), n, area_.data(), row_len, nx, ny, corr_.data());
 
-  values_.resize(cells);
-  const double inv_nn = 1.0 / static_cast<double>(nn);
+  // Vertical sliding sums turn the row sums into n x n box sums, in place (row dy of hs/hq then
+  // holds the box starting at candidate row dy).
   for (int dx = 0; dx < nx; ++dx) {
     double s = 0.0, q = 0.0;
     for (int r = 0; r < n; ++r) s += hs[r * nx + dx], q += hq[r * nx + dx];
     for (int dy = 0;; ++dy) {
-      const double s_tb = corr_[dy * nx + dx];
-      const double v_b = q - s * s * inv_nn;
-      double csm = 0.0;  // a constant candidate block has no correlation with anything
-      if (v_b > 1e-12 * s_tt) {
-        const double r_coef = s_tb / std::sqrt(s_tt * v_b);
-        const double nmse = std::max(0.0, (s_tt - 2.0 * s_tb + q) / s_tt);
-        csm = r_coef / (1.0 + k * nmse);
-      }
-      values_[dy * nx + dx] = csm;
+      const double s_out = hs[dy * nx + dx], q_out = hq[dy * nx + dx];
+      hs[dy * nx + dx] = s, hq[dy * nx + dx] = q;
       if (dy + 1 >= ny) break;
-      const int out = dy * nx + dx, in = (dy + n) * nx + dx;
-      s += hs[in] - hs[out], q += hq[in] - hq[out];
+      s += hs[(dy + n) * nx + dx] - s_out, q += hq[(dy + n) * nx + dx] - q_out;
     }
+  }
+
+  // One branch-free pass over the candidates (vectorised by the compiler).
+  values_.resize(cells);
+  const double inv_nn = 1.0 / static_cast<double>(nn), floor_b = 1e-12 * s_tt;
+  const double* box_s = hs.data();
+  const double* box_q = hq.data();
+  for (std::size_t i = 0; i < cells; ++i) {
+    const double s_tb = corr_[i], q = box_q[i];
+    const double v_b = q - box_s[i] * box_s[i] * inv_nn;
+    const double nmse = std::max(0.0, (s_tt - 2.0 * s_tb + q) / s_tt);
+    const double r_coef = s_tb / std::sqrt(std::max(v_b, floor_b) * s_tt);
+    // A constant candidate block has no correlation with anything.
+    values_[i] = v_b > floor_b ? r_coef / (1.0 + k * nmse) : 0.0;
   }
   return Status::ok;
 }

@@ -28,18 +28,19 @@ namespace {
 
 // Keys' cubic convolution kernel (a = -0.5): weights of the four samples at floor(p) - 1 .. + 2
 // for a position p with fractional part t.
-void keys_weights(double t, double w[4]) {
+void keys_weights(double t, float w[4]) {
   constexpr double a = -0.5;
-  auto near = [](double s) { return ((a + 2.0) * s - (a + 3.0)) * s * s + 1.0; };           // |s| <= 1
-  auto far = [](double s) { return ((a * s - 5.0 * a) * s + 8.0 * a) * s - 4.0 * a; };     // 1 < |s| < 2
-  w[0] = far(1.0 + t), w[1] = near(t), w[2] = near(1.0 - t), w[3] = far(2.0 - t);
+  auto near = [](double s) { return ((a + 2.0) * s - (a + 3.0)) * s * s + 1.0; };        // |s| <= 1
+  auto far = [](double s) { return ((a * s - 5.0 * a) * s + 8.0 * a) * s - 4.0 * a; };  // 1 < |s| < 2
+  w[0] = static_cast<float>(far(1.0 + t)), w[1] = static_cast<float>(near(t));
+  w[2] = static_cast<float>(near(1.0 - t)), w[3] = static_cast<float>(far(2.0 - t));
 }
 
 }  // namespace
 
 struct PointMatcher::Impl {
   Settings settings;
-  CsmSurface surface, residual;
+  CsmSurface surface;
   GaussianFitter fitter;
   double patch[25];
   std::vector<float> shifted, rows_tmp;
@@ -50,37 +51,37 @@ struct PointMatcher::Impl {
     const int ix = static_cast<int>(std::floor(ux)), iy = static_cast<int>(std::floor(uy));
     const int m = n + 2, left = x0 - 1 + ix - 1, top = y0 - 1 + iy - 1;
     if (!cur.contains_rect(left, top, m + 3, m + 3)) return false;
-    double wx[4], wy[4];
+    float wx[4], wy[4];
     keys_weights(ux - ix, wx), keys_weights(uy - iy, wy);
     rows_tmp.resize(static_cast<std::size_t>(m + 3) * m);
     for (int j = 0; j < m + 3; ++j) {
       const float* src = cur.row(top + j) + left;
       float* dst = rows_tmp.data() + static_cast<std::size_t>(j) * m;
       for (int i = 0; i < m; ++i)
-        dst[i] = static_cast<float>(wx[0] * src[i] + wx[1] * src[i + 1] + wx[2] * src[i + 2] + wx[3] * src[i + 3]);
+        dst[i] = wx[0] * src[i] + wx[1] * src[i + 1] + wx[2] * src[i + 2] + wx[3] * src[i + 3];
     }
     shifted.resize(static_cast<std::size_t>(m) * m);
     for (int j = 0; j < m; ++j)
       for (int i = 0; i < m; ++i) {
         const float* col = rows_tmp.data() + static_cast<std::size_t>(j) * m + i;
-        shifted[static_cast<std::size_t>(j) * m + i] =
-            static_cast<float>(wy[0] * col[0] + wy[1] * col[m] + wy[2] * col[2 * m] + wy[3] * col[3 * m]);
+        shifted[static_cast<std::size_t>(j) * m + i] = wy[0] * col[0] + wy[1] * col[m] + wy[2] * col[2 * m] + wy[3] * col[3 * m];
       }
     return true;
   }
 
   // Image-shift refinement of the estimate u; false when it could not be applied or diverged
   // (u is then left as it was).
-  bool refine_by_shifting(const ImageView& ref, const ImageView& cur, int x0, int y0, double* u) {
+  // Uses the template that match() set on `surface`.
+  bool refine_by_shifting(const ImageView& cur, int x0, int y0, double* u) {
     const Settings& s = settings;
     const int n = s.block;
-    const ImageView block(ref.row(y0) + x0, n, n, ref.stride);
     double ux = u[0], uy = u[1];
     for (int it = 0; it < s.shift_iterations; ++it) {
       if (!resample(cur, x0, y0, n, ux, uy)) break;  // near the border: keep what we have
       const ImageView area(shifted.data(), n + 2, n + 2);
-      if (residual.evaluate(block, area, 0, 0, n, Window{0, 2, 0, 2}, s.k, -1.0) != Status::ok) return false;
-      for (int i = 0; i < 9; ++i) patch[i] = residual.values()[i];
+      // In `area` the block sits at (1, 1): candidates -1..1 around the current estimate.
+      if (surface.search(area, 1, 1, Window{-1, 1, -1, 1}, s.k, s.gain, s.offset) != Status::ok) return false;
+      for (int i = 0; i < 9; ++i) patch[i] = surface.values()[i];
       // Near zero offset the closed form is unbiased and less noisy than the 5-parameter fit.
       const SubpixelEstimate e = gaussian_3point(patch);
       if (!e.converged) return false;
@@ -111,7 +112,7 @@ void PointMatcher::match(const ImageView& ref, const ImageView& cur, int x0, int
   const Settings& s = impl_->settings;
   u[0] = cx, u[1] = cy, *score = 0.0;
   const Window wanted{cx - half, cx + half, cy - half, cy + half};
-  Status st = impl_->surface.evaluate(ref, cur, x0, y0, s.block, wanted, s.k, s.min_std);
+  Status st = impl_->surface.evaluate(ref, cur, x0, y0, s.block, wanted, s.k, s.min_std, s.gain, s.offset);
   if (st != Status::ok) {
     *status = static_cast<std::uint8_t>(st);
     return;
@@ -151,7 +152,7 @@ void PointMatcher::match(const ImageView& ref, const ImageView& cur, int x0, int
   }
   u[0] = px + e.dx, u[1] = py + e.dy;
   if (st == Status::ok && s.subpixel != Subpixel::none && s.shift_iterations > 0 &&
-      !impl_->refine_by_shifting(ref, cur, x0, y0, u))
+      !impl_->refine_by_shifting(cur, x0, y0, u))
     st = Status::fit_failed;
   *status = static_cast<std::uint8_t>(st);
 }

@@ -22,12 +22,21 @@ struct Window {
 // once its buffers have grown to the largest window seen).
 class CsmSurface {
  public:
-  // Evaluates the block whose top-left pixel in `ref` is (x0, y0), side n, against the
-  // candidates (x0 + dx, y0 + dy) of `cur` for (dx, dy) in `wanted`, clipped to the
-  // candidates whose block lies inside `cur`. Returns ok, outside (block or every candidate
-  // outside an image) or low_texture (block std <= min_std).
+  // Takes the n x n block whose top-left pixel in `ref` is (x0, y0) as the template: its mean,
+  // variance and zero-mean copy. Returns ok, outside (block leaves `ref`) or low_texture
+  // (grey-level std <= min_std). search() needs a block set with status ok.
+  Status set_block(const ImageView& ref, int x0, int y0, int n, double min_std);
+
+  // Evaluates the template against the candidates (x0 + dx, y0 + dy) of `cur` for (dx, dy) in
+  // `wanted`, clipped to the candidates whose block lies inside `cur`. Returns ok, or outside
+  // when no candidate is inside.
+  // cur's grey levels are mapped b -> gain * b + offset first.
+  Status search(const ImageView& cur, int x0, int y0, const Window& wanted, double k, double gain = 1.0,
+                double offset = 0.0);
+
+  // set_block(ref, x0, y0, ...) then search(cur, x0, y0, ...).
   Status evaluate(const ImageView& ref, const ImageView& cur, int x0, int y0, int n,
-                  const Window& wanted, double k, double min_std);
+                  const Window& wanted, double k, double min_std, double gain = 1.0, double offset = 0.0);
 
   // The window actually evaluated (after clipping) and its values, row-major [dy][dx].
   const Window& window() const { return window_; }
@@ -40,6 +49,8 @@ class CsmSurface {
 
  private:
   Window window_;
+  int n_ = 0;
+  double mean_ = 0.0, s_tt_ = 0.0;
   std::vector<float> tmpl_, area_, corr_;
   std::vector<double> box_sum_, box_sq_, values_;
 };

@@ -14,7 +14,7 @@ namespace optistrain::match {
 
 struct PropagationSettings {
   int seeds = 9;            // seeds spread over the grid (a sqrt(seeds) x sqrt(seeds) pattern)
-  int local_search = 3;     // half-width of the window around a neighbour's displacement
+  int local_search = 2;     // half-width of the window around a neighbour's displacement
   double collapse = 0.75;   // fall back to full search when score < collapse * neighbour's score
 };
 

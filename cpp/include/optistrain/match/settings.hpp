@@ -22,6 +22,9 @@ struct Settings {
   // A Gaussian fit is most accurate near zero offset, so this removes most of its bias.
   int shift_iterations = 0;
   double shift_tolerance = 1e-3;
+  // Linear map of the current image's grey levels, b -> gain * b + offset, applied as blocks
+  // are read (no image copy): used to undo a global lighting change.
+  double gain = 1.0, offset = 0.0;
   double min_std = 0.0;    // reference blocks whose grey-level std is <= this are `low_texture`
   double min_score = 0.0;  // peaks with CSM below this are `low_score` (0: accept any positive peak)
   int threads = 0;         // OpenMP threads; 0 = OpenMP default

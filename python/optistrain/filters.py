@@ -1,0 +1,81 @@
+"""Post-processing of a displacement field on its grid (method.md §5): anomalous-vector
+replacement and Gaussian smoothing. Both run in the C++ core and return a new Field."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from . import _core
+from .field import Field
+
+OUTLIER_METHODS = ("rms", "median")
+
+
+def _finite(name: str, value, minimum: float = 0.0) -> float:
+    value = float(value)
+    if not np.isfinite(value) or value < minimum:
+        raise ValueError(f"{name} must be a finite number >= {minimum}, got {value}")
+    return value
+
+
+def replace_outliers_arrays(u: np.ndarray, status: np.ndarray, grid_shape: tuple[int, int], method: str = "rms", *,
+                            factor: float = 0.5, floor: float = 1.0, threshold: float = 2.0, eps: float = 0.1,
+                            min_neighbours: int = 3) -> int:
+    """In-place form of :func:`replace_outliers` on (n, 2) float64 `u` and (n,) uint8 `status`.
+
+    Returns the number of vectors replaced.
+    """
+    rows, cols = grid_shape
+    if method == "rms":
+        return _core.replace_anomalous_rms(u, status, rows, cols, _finite("factor", factor),
+                                           _finite("floor", floor), int(min_neighbours))
+    if method == "median":
+        return _core.replace_normalized_median(u, status, rows, cols, _finite("threshold", threshold),
+                                               _finite("eps", eps), int(min_neighbours))
+    raise ValueError(f"method must be one of {OUTLIER_METHODS}, got {method!r}")
+
+
+def replace_outliers(field: Field, method: str = "rms", **options) -> Field:
+    """Replace anomalous vectors by their neighbours' value.
+
+    Only valid points (status ``ok`` or ``replaced``) take part, as candidates and as
+    neighbours (the 8-neighbourhood on the grid); a point needs ``min_neighbours`` (3) valid
+    neighbours to be tested. Decisions are taken on the input field in one pass.
+
+    Parameters
+    ----------
+    field : Field
+        The field to filter (not modified).
+    method : {"rms", "median"}
+        ``"rms"``: the paper's test (method.md §5.1), read per component c: with m_c the mean and
+        r_c = sqrt(mean(u_c^2)) of the neighbours' components, the vector is anomalous when
+        ``|u_c - m_c| > max(factor * r_c, floor)`` for either component, and is replaced by
+        (m_x, m_y). ``factor`` (default 0.5) is the paper's |RMS|/2; ``floor`` (pixels, default 1)
+        keeps the test from rejecting noise where the displacement itself is near zero.
+        ``"median"``: normalised median test (Westerweel & Scarano 2005): anomalous when
+        ``|u_c - med_c| / (median |u_c,i - med_c| + eps) > threshold`` (defaults 2 and 0.1 px);
+        replaced by the neighbours' component medians.
+
+    Returns
+    -------
+    Field
+        A copy whose replaced points have status ``replaced``.
+    """
+    u, status = field.u.copy(), field.status.copy()
+    replace_outliers_arrays(u, status, field.grid_shape, method, **options)
+    return dataclasses.replace(field, u=u, status=status)
+
+
+def smooth(field: Field, sigma: float = 0.5) -> Field:
+    """Gaussian smoothing of the valid vectors of a field.
+
+    Each valid point becomes the value at its own position of a plane fitted with Gaussian weights
+    (standard deviation `sigma` in grid units, truncated at 3 sigma) to the valid points around it:
+    the Gaussian-weighted mean in a full neighbourhood, and unbiased for uniform strain at borders
+    and holes. Invalid points are neither used nor changed; ``sigma=0`` returns a copy.
+    """
+    u = field.u.copy()
+    _core.gaussian_smooth(u, field.status, *field.grid_shape, _finite("sigma", sigma))
+    return dataclasses.replace(field, u=u)

@@ -1,0 +1,34 @@
+"""Shared fixtures: ground-truth image pairs from the project's generator, and the benchmark
+data folder ``../shared/data`` (beside the clone in CI; tests that need it skip without it)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from optistrain import synthetic
+
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def shared_data(folder: str) -> Path:
+    """Path of a benchmark folder in ../shared/data, or skip the test with the reason."""
+    path = SHARED_DATA / folder
+    if not path.is_dir():
+        pytest.skip(f"benchmark data {path} is absent (it sits beside the clone in CI, not in a fresh clone)")
+    return path
+
+
+def rms(err: np.ndarray) -> float:
+    """Root mean square of the error vector lengths, pixels."""
+    return float(np.sqrt(np.mean(np.sum(np.asarray(err) ** 2, axis=-1))))
+
+
+@pytest.fixture(scope="session")
+def shifted_pair():
+    """A 384 x 384 8-bit pair (noise sigma 1) with a sub-pixel translation, and its field."""
+    field = synthetic.Translation(2.35, -1.6)
+    ref, cur = synthetic.pair((384, 384), field=field, noise=1.0, seed=11)
+    return ref, cur, field
