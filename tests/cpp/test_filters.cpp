@@ -65,13 +65,17 @@ double median_of(std::vector<double> v) {
 
 struct Planted { int r, c, d; double delta; };
 
-// Plants outliers (+5 px in one component) into `f`, one of them next to an invalid point
+// Plants outliers (+-5 px in one component inside, +-4 px on the border) into `f`, one of them
+// next to an invalid point
 // holding a wild value (100, 100) that must neither be used as a neighbour nor be touched.
 // Then checks that exactly the planted points are replaced, each by `expected(original, r, c, d)`
 // (the neighbours' mean or median computed from the original field), and nothing else moves.
 template <typename Filter, typename Expected>
 void check_outlier_filter(Field f, Filter filter, Expected expected) {
-  const Planted planted[] = {{2, 3, 0, 5.0}, {6, 7, 1, 5.0}, {0, 10, 0, -5.0}, {8, 0, 1, 5.0}};
+  // Border points have only 5 (corner: 3) neighbours, so a border outlier pulls its border
+  // neighbours' mean by delta / 5: 4 px keeps that pull (0.8 px) under the RMS test's 1 px floor,
+  // as a planted outlier must not flag its sound neighbours.
+  const Planted planted[] = {{2, 3, 0, 5.0}, {6, 7, 1, -5.0}, {0, 10, 0, -4.0}, {8, 0, 1, 4.0}, {4, 10, 0, 4.0}};
   for (const Planted& p : planted) f.u[2 * f.idx(p.r, p.c) + p.d] += p.delta;
   const int bad = f.idx(2, 4);  // next to the (2, 3) outlier
   f.status[bad] = kLowTexture;
@@ -98,7 +102,7 @@ void check_outlier_filter(Field f, Filter filter, Expected expected) {
 }
 
 // The paper's neighbour-RMS test with the defaults (factor 0.5, floor 1 px, 3 neighbours), on a
-// uniform and on a linear field: only the planted +-5 px vectors go, replaced by the mean of
+// uniform and on a linear field: only the planted vectors go, replaced by the mean of
 // their valid neighbours (for a uniform field exactly the field value, unaffected by the wild
 // invalid neighbour); the neighbours of an outlier (shifted mean 5/8 px < floor) stay.
 TEST(ReplaceAnomalousRms, ReplacesExactlyThePlantedOutliers) {

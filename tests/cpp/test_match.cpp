@@ -21,17 +21,17 @@ using optistrain::ImageView;
 using optistrain::Status;
 using namespace optistrain::match;
 
-// A smooth speckle-like pattern: 128 + a sum of random Gaussian blobs (sigma 1.5-3.5 px),
-// rendered analytically at (x - ux, y - uy), so a pair rendered with two shifts differs by an
-// exact sub-pixel translation (no interpolation anywhere). Blobs are truncated at 5 sigma
-// (exp(-12.5) ~ 4e-6 of the amplitude, below float32 resolution of the image).
+// A smooth speckle-like pattern: 128 + a sum of random Gaussian blobs (sigma s0..s1 px, one per
+// `area_per_blob` px^2), rendered analytically at (x - ux, y - uy), so a pair rendered with two
+// shifts differs by an exact sub-pixel translation (no interpolation anywhere). Blobs are
+// truncated at 5 sigma (exp(-12.5) ~ 4e-6 of the amplitude, below the float32 resolution).
 struct Pattern {
   struct Blob { double x, y, s, a; };
   std::vector<Blob> blobs;
-  Pattern(int w, int h, unsigned seed) {
+  Pattern(int w, int h, unsigned seed, double s0, double s1, double area_per_blob) {
     std::mt19937 rng(seed);
-    std::uniform_real_distribution<double> px(-40.0, w + 40.0), py(-40.0, h + 40.0), ps(1.5, 3.5), pa(-60.0, 60.0);
-    const int count = (w + 80) * (h + 80) / 12;
+    std::uniform_real_distribution<double> px(-40.0, w + 40.0), py(-40.0, h + 40.0), ps(s0, s1), pa(-60.0, 60.0);
+    const int count = static_cast<int>((w + 80) * (h + 80) / area_per_blob);
     for (int i = 0; i < count; ++i) blobs.push_back({px(rng), py(rng), ps(rng), pa(rng)});
   }
   std::vector<float> render(int w, int h, double ux, double uy) const {
@@ -54,8 +54,10 @@ struct SyntheticPair {
   int w, h;
   double ux, uy;
   std::vector<float> ref, cur;
-  SyntheticPair(int w_, int h_, double ux_, double uy_, unsigned seed = 1) : w(w_), h(h_), ux(ux_), uy(uy_) {
-    const Pattern p(w, h, seed);
+  SyntheticPair(int w_, int h_, double ux_, double uy_, unsigned seed = 1, double s0 = 1.2, double s1 = 2.5,
+                double area_per_blob = 8.0)
+      : w(w_), h(h_), ux(ux_), uy(uy_) {
+    const Pattern p(w, h, seed, s0, s1, area_per_blob);
     ref = p.render(w, h, 0.0, 0.0);
     cur = p.render(w, h, ux, uy);
   }
@@ -92,9 +94,13 @@ Results run_points(const SyntheticPair& p, const std::vector<double>& centres, c
   return r;
 }
 
-Settings base_settings() {
+// Block 61, +-6 search, k = 0.2, 3x3 LM fit, no image-shift refinement. (The accuracy of
+// peak fitting on a CSM surface is limited by the block: the surface of a finite block is not
+// exactly symmetric around the true shift, ~0.01 px here, and a rotated/anisotropic peak biases
+// the axis-aligned Gaussian; 61 px blocks on this pattern keep both well under the bounds.)
+Settings base_settings(int block = 61) {
   Settings s;
-  s.block = 21;
+  s.block = block;
   s.search = 6;
   s.k = 0.2;
   s.subpixel = Subpixel::gaussian_lm;
@@ -103,7 +109,7 @@ Settings base_settings() {
   return s;
 }
 
-// Largest |u - truth| over the points, asserting each is `ok`.
+// Largest |u - truth| component over the points, asserting each is `ok`.
 double max_error_all_ok(const Results& r, double ux, double uy) {
   double worst = 0.0;
   for (std::size_t i = 0; i < r.size(); ++i) {
@@ -113,13 +119,13 @@ double max_error_all_ok(const Results& r, double ux, double uy) {
   return worst;
 }
 
-// The shared pair of most tests: a 192 x 160 pattern translated by (2.35, -1.6), and a grid of
-// interior points (every block and its whole +-6 search window inside both images).
+// The shared pair of most tests: a 240 x 208 pattern translated by (2.3, -1.7), and a 16 x 13
+// grid of interior points (every block and its whole +-6 search window inside both images).
 const SyntheticPair& shifted_pair() {
-  static const SyntheticPair p(192, 160, 2.35, -1.6, 1);
+  static const SyntheticPair p(240, 208, 2.3, -1.7, 1);
   return p;
 }
-std::vector<double> interior_grid(int* rows, int* cols) { return grid(20, 170, 20, 140, 10, rows, cols); }
+std::vector<double> interior_grid(int* rows, int* cols) { return grid(40, 190, 40, 160, 10, rows, cols); }
 
 // ---------------------------------------------------------------------------------------------
 
@@ -144,36 +150,38 @@ TEST(BlockOrigin, LatticeAndRejection) {
                std::invalid_argument);
 }
 
-// The integer search alone (Subpixel::none) lands on the nearest integer shift, (2, -2).
-TEST(MatchPoints, IntegerPeakWithoutSubpixel) {
+// An exact integer translation (3, -2): the integer search alone (Subpixel::none) returns it
+// exactly, with the perfect score CSM = R / (1 + k NMSE) = 1 / (1 + 0) = 1.
+TEST(MatchPoints, ExactIntegerShiftWithoutSubpixel) {
+  const SyntheticPair p(240, 208, 3.0, -2.0, 4);
   int rows, cols;
   const std::vector<double> centres = interior_grid(&rows, &cols);
   Settings s = base_settings();
   s.subpixel = Subpixel::none;
-  const Results r = run_points(shifted_pair(), centres, s);
+  const Results r = run_points(p, centres, s);
   for (std::size_t i = 0; i < r.size(); ++i) {
     EXPECT_EQ(r.status[i], std::uint8_t(Status::ok));
-    EXPECT_EQ(r.u[2 * i], 2.0);
+    EXPECT_EQ(r.u[2 * i], 3.0);
     EXPECT_EQ(r.u[2 * i + 1], -2.0);
-    EXPECT_GT(r.score[i], 0.5);
+    EXPECT_NEAR(r.score[i], 1.0, 1e-5);  // float32 correlation sums
   }
 }
 
-// Sub-pixel accuracy on an exact translation: the LM Gaussian fit (3x3 and 5x5) alone is within
-// 0.05 px; two image-shift refinements bring it within 0.02 px. The 3-point estimator is also
-// checked against the 0.05 px bound.
+// Sub-pixel accuracy on an exact translation, worst point of 208: the Gaussian fit alone (LM on
+// 3x3 or 5x5, or the 3-point estimator) is within 0.05 px, and two image-shift refinements bring
+// it within 0.02 px. (Measured worst: LM 3x3 0.036, 5x5 0.043, 3-point 0.044, with shifts 0.015.)
 TEST(MatchPoints, SubpixelAccuracyOnExactTranslation) {
   const SyntheticPair& p = shifted_pair();
   int rows, cols;
   const std::vector<double> centres = interior_grid(&rows, &cols);
   Settings s = base_settings();
-  for (int K : {3, 5}) {
-    s.fit_window = K;
-    s.shift_iterations = 0;
-    EXPECT_LT(max_error_all_ok(run_points(p, centres, s), p.ux, p.uy), 0.05) << "K=" << K;
-    s.shift_iterations = 2;
-    EXPECT_LT(max_error_all_ok(run_points(p, centres, s), p.ux, p.uy), 0.02) << "K=" << K << ", 2 shift iterations";
-  }
+  EXPECT_LT(max_error_all_ok(run_points(p, centres, s), p.ux, p.uy), 0.05) << "LM 3x3";
+  s.shift_iterations = 2;
+  EXPECT_LT(max_error_all_ok(run_points(p, centres, s), p.ux, p.uy), 0.02) << "LM 3x3 + 2 shifts";
+  s.fit_window = 5;
+  EXPECT_LT(max_error_all_ok(run_points(p, centres, s), p.ux, p.uy), 0.02) << "LM 5x5 + 2 shifts";
+  s.shift_iterations = 0;
+  EXPECT_LT(max_error_all_ok(run_points(p, centres, s), p.ux, p.uy), 0.05) << "LM 5x5";
   s = base_settings();
   s.subpixel = Subpixel::gaussian_3point;
   EXPECT_LT(max_error_all_ok(run_points(p, centres, s), p.ux, p.uy), 0.05) << "3-point";
@@ -181,11 +189,11 @@ TEST(MatchPoints, SubpixelAccuracyOnExactTranslation) {
 
 // A 20 px displacement with a +-3 search: found when each point's window is centred on the
 // prediction (20, 1); without it the true peak is out of reach, so no point may come back
-// `ok` anywhere near the truth (the window's best is on its edge, or a spurious peak).
+// near the truth (the window's best lies on its edge: search_edge, or is a spurious peak).
 TEST(MatchPoints, SearchCentresMoveTheWindow) {
-  const SyntheticPair p(200, 120, 20.3, 0.6, 2);
+  const SyntheticPair p(256, 170, 20.3, 0.6, 2);
   int rows, cols;
-  const std::vector<double> centres = grid(20, 150, 20, 95, 13, &rows, &cols);
+  const std::vector<double> centres = grid(40, 180, 40, 130, 14, &rows, &cols);
   Settings s = base_settings();
   s.search = 3;
   std::vector<int> pred;
@@ -200,7 +208,6 @@ TEST(MatchPoints, SearchCentresMoveTheWindow) {
     edge += r.status[i] == std::uint8_t(Status::search_edge);
   }
   EXPECT_GT(edge, 0);
-  RecordProperty("search_edge_without_centres", edge);
 }
 
 // Points outside the `active` mask are reported `outside` with u = 0 and score 0; the active
@@ -231,7 +238,7 @@ TEST(MatchPoints, ActiveMask) {
 // A pair with texture, noise, a flat patch (low_texture points) and points near the border
 // (clipped windows), so the statuses are mixed: the thread count must not change a single bit.
 SyntheticPair mixed_pair() {
-  SyntheticPair p(192, 160, 1.7, 0.45, 3);
+  SyntheticPair p(192, 160, 1.7, 0.45, 3, 1.5, 3.5, 12.0);
   std::mt19937 rng(5);
   std::normal_distribution<float> noise(0.0f, 3.0f);
   for (float& v : p.cur) v += noise(rng);
@@ -244,7 +251,7 @@ TEST(ThreadInvariance, MatchPointsBitwiseIdentical) {
   const SyntheticPair p = mixed_pair();
   int rows, cols;
   const std::vector<double> centres = grid(10, 180, 10, 149, 7, &rows, &cols);
-  Settings s = base_settings();
+  Settings s = base_settings(21);
   s.shift_iterations = 2;
   s.fit_window = 5;
   s.threads = 1;
@@ -272,7 +279,7 @@ TEST(ThreadInvariance, MatchPropagateBitwiseIdentical) {
   const SyntheticPair p = mixed_pair();
   int rows, cols;
   const std::vector<double> centres = grid(10, 180, 10, 149, 7, &rows, &cols);
-  Settings s = base_settings();
+  Settings s = base_settings(21);
   s.shift_iterations = 2;
   s.threads = 1;
   std::size_t full1 = 0, full = 0;

@@ -1,0 +1,49 @@
+// Bindings of the vector filters (outlier replacement, smoothing): in place on numpy arrays.
+#include "common.hpp"
+#include "optistrain/filter/outliers.hpp"
+#include "optistrain/filter/smooth.hpp"
+
+namespace optistrain::bindings {
+namespace {
+
+void check_field(const carray<double>& u, const carray<std::uint8_t>& status, int rows, int cols) {
+  const py::ssize_t n = static_cast<py::ssize_t>(rows) * cols;
+  require(rows > 0 && cols > 0, "grid shape must be positive");
+  require(u.ndim() == 2 && u.shape(0) == n && u.shape(1) == 2, "u must be a (rows * cols, 2) float64 array");
+  require(status.ndim() == 1 && status.shape(0) == n, "status must be a (rows * cols,) uint8 array");
+}
+
+}  // namespace
+
+void register_filter(py::module_& m) {
+  m.def(
+      "replace_anomalous_rms",
+      [](carray<double> u, carray<std::uint8_t> status, int rows, int cols, double factor, double floor, int min_nb) {
+        check_field(u, status, rows, cols);
+        py::gil_scoped_release release;
+        return filter::replace_anomalous_rms(u.mutable_data(), status.mutable_data(), rows, cols, factor, floor, min_nb);
+      },
+      py::arg("u").noconvert(), py::arg("status").noconvert(), py::arg("rows"), py::arg("cols"), py::arg("factor"),
+      py::arg("floor"), py::arg("min_neighbours"), "In place; returns the number of vectors replaced.");
+  m.def(
+      "replace_normalized_median",
+      [](carray<double> u, carray<std::uint8_t> status, int rows, int cols, double threshold, double eps, int min_nb) {
+        check_field(u, status, rows, cols);
+        py::gil_scoped_release release;
+        return filter::replace_normalized_median(u.mutable_data(), status.mutable_data(), rows, cols, threshold, eps,
+                                                 min_nb);
+      },
+      py::arg("u").noconvert(), py::arg("status").noconvert(), py::arg("rows"), py::arg("cols"),
+      py::arg("threshold"), py::arg("eps"), py::arg("min_neighbours"), "In place; returns the number replaced.");
+  m.def(
+      "gaussian_smooth",
+      [](carray<double> u, carray<std::uint8_t> status, int rows, int cols, double sigma) {
+        check_field(u, status, rows, cols);
+        py::gil_scoped_release release;
+        filter::gaussian_smooth(u.mutable_data(), status.data(), rows, cols, sigma);
+      },
+      py::arg("u").noconvert(), py::arg("status").noconvert(), py::arg("rows"), py::arg("cols"), py::arg("sigma"),
+      "In place Gaussian smoothing of the valid points (sigma in grid units).");
+}
+
+}  // namespace optistrain::bindings

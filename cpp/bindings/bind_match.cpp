@@ -1,0 +1,125 @@
+// Bindings of two-image matching: settings, full search, propagation, CSM surfaces.
+#include "common.hpp"
+#include "optistrain/match/csm.hpp"
+#include "optistrain/match/match_points.hpp"
+#include "optistrain/match/propagate.hpp"
+
+namespace optistrain::bindings {
+
+namespace {
+
+const std::uint8_t* optional_mask(const py::object& obj, std::size_t n) {
+  if (obj.is_none()) return nullptr;
+  auto a = obj.cast<carray<std::uint8_t>>();  // the caller passes uint8, so no copy is made
+  require(a.ndim() == 1 && static_cast<std::size_t>(a.shape(0)) == n, "active must be a (n,) uint8 array");
+  return a.data();
+}
+
+py::tuple allocate_results(std::size_t n, match::PointResults* out) {
+  carray<double> u({static_cast<py::ssize_t>(n), py::ssize_t(2)});
+  carray<double> score(static_cast<py::ssize_t>(n));
+  carray<std::uint8_t> status(static_cast<py::ssize_t>(n));
+  out->u = u.mutable_data(), out->score = score.mutable_data(), out->status = status.mutable_data();
+  return py::make_tuple(u, score, status);
+}
+
+py::tuple match_points(const carray<float>& ref, const carray<float>& cur, const carray<double>& centres,
+                       const py::object& search_centres, const py::object& active, const match::Settings& s) {
+  const ImageView r = view_of(ref, "ref"), c = view_of(cur, "cur");
+  require(centres.ndim() == 2 && centres.shape(1) == 2, "centres must be a (n, 2) float64 array");
+  const std::size_t n = static_cast<std::size_t>(centres.shape(0));
+  const int* sc = nullptr;
+  carray<int> sc_arr;
+  if (!search_centres.is_none()) {
+    sc_arr = search_centres.cast<carray<int>>();
+    require(sc_arr.ndim() == 2 && static_cast<std::size_t>(sc_arr.shape(0)) == n && sc_arr.shape(1) == 2,
+            "search_centres must be a (n, 2) int32 array");
+    sc = sc_arr.data();
+  }
+  const std::uint8_t* act = optional_mask(active, n);
+  match::PointResults out;
+  py::tuple result = allocate_results(n, &out);
+  {
+    py::gil_scoped_release release;
+    match::match_points(r, c, centres.data(), sc, act, n, s, out);
+  }
+  return result;
+}
+
+py::tuple match_propagate(const carray<float>& ref, const carray<float>& cur, const carray<double>& centres,
+                          int rows, int cols, const py::object& active, const match::Settings& s,
+                          const match::PropagationSettings& p) {
+  const ImageView r = view_of(ref, "ref"), c = view_of(cur, "cur");
+  const std::size_t n = static_cast<std::size_t>(rows) * static_cast<std::size_t>(cols);
+  require(rows > 0 && cols > 0 && centres.ndim() == 2 && static_cast<std::size_t>(centres.shape(0)) == n &&
+              centres.shape(1) == 2,
+          "centres must be a (rows * cols, 2) float64 array");
+  const std::uint8_t* act = optional_mask(active, n);
+  match::PointResults out;
+  py::tuple result = allocate_results(n, &out);
+  std::size_t full = 0;
+  {
+    py::gil_scoped_release release;
+    full = match::match_propagate(r, c, centres.data(), rows, cols, act, s, p, out);
+  }
+  return py::make_tuple(result[0], result[1], result[2], full);
+}
+
+py::tuple csm_surface(const carray<float>& ref, const carray<float>& cur, int x0, int y0, int block, int dx_min,
+                      int dx_max, int dy_min, int dy_max, double k, double min_std) {
+  const ImageView r = view_of(ref, "ref"), c = view_of(cur, "cur");
+  match::CsmSurface surface;
+  Status st;
+  {
+    py::gil_scoped_release release;
+    st = surface.evaluate(r, c, x0, y0, block, match::Window{dx_min, dx_max, dy_min, dy_max}, k, min_std);
+  }
+  const match::Window& w = surface.window();
+  carray<double> values({st == Status::ok ? w.height() : 0, st == Status::ok ? w.width() : 0});
+  if (st == Status::ok) std::copy(surface.values().begin(), surface.values().end(), values.mutable_data());
+  return py::make_tuple(values, py::make_tuple(w.dx_min, w.dx_max, w.dy_min, w.dy_max), static_cast<int>(st));
+}
+
+}  // namespace
+
+void register_match(py::module_& m) {
+  py::enum_<match::Subpixel>(m, "Subpixel")
+      .value("none", match::Subpixel::none)
+      .value("gaussian_lm", match::Subpixel::gaussian_lm)
+      .value("gaussian_3point", match::Subpixel::gaussian_3point);
+
+  py::class_<match::Settings>(m, "MatchSettings")
+      .def(py::init<>())
+      .def_readwrite("block", &match::Settings::block)
+      .def_readwrite("search", &match::Settings::search)
+      .def_readwrite("k", &match::Settings::k)
+      .def_readwrite("subpixel", &match::Settings::subpixel)
+      .def_readwrite("fit_window", &match::Settings::fit_window)
+      .def_readwrite("shift_iterations", &match::Settings::shift_iterations)
+      .def_readwrite("shift_tolerance", &match::Settings::shift_tolerance)
+      .def_readwrite("gain", &match::Settings::gain)
+      .def_readwrite("offset", &match::Settings::offset)
+      .def_readwrite("min_std", &match::Settings::min_std)
+      .def_readwrite("min_score", &match::Settings::min_score)
+      .def_readwrite("threads", &match::Settings::threads);
+
+  py::class_<match::PropagationSettings>(m, "PropagationSettings")
+      .def(py::init<>())
+      .def_readwrite("seeds", &match::PropagationSettings::seeds)
+      .def_readwrite("local_search", &match::PropagationSettings::local_search)
+      .def_readwrite("collapse", &match::PropagationSettings::collapse);
+
+  m.def("match_points", &match_points, py::arg("ref").noconvert(), py::arg("cur").noconvert(),
+        py::arg("centres").noconvert(), py::arg("search_centres"), py::arg("active"), py::arg("settings"),
+        "Match blocks at (n, 2) centres; returns (u (n, 2), score (n,), status (n,)).");
+  m.def("match_propagate", &match_propagate, py::arg("ref").noconvert(), py::arg("cur").noconvert(),
+        py::arg("centres").noconvert(), py::arg("rows"), py::arg("cols"), py::arg("active"), py::arg("settings"),
+        py::arg("propagation"),
+        "Seeded propagation over a rows x cols grid; returns (u, score, status, full_searches).");
+  m.def("csm_surface", &csm_surface, py::arg("ref").noconvert(), py::arg("cur").noconvert(), py::arg("x0"),
+        py::arg("y0"), py::arg("block"), py::arg("dx_min"), py::arg("dx_max"), py::arg("dy_min"), py::arg("dy_max"),
+        py::arg("k"), py::arg("min_std"),
+        "CSM of the block with top-left (x0, y0) for each candidate; returns (values [dy, dx], window, status).");
+}
+
+}  // namespace optistrain::bindings
