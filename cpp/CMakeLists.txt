@@ -7,6 +7,8 @@ add_library(optistrain_core STATIC
   src/match/propagate.cpp
   src/filter/outliers.cpp
   src/filter/smooth.cpp
+  src/strain/gradient.cpp
+  src/strain/measures.cpp
 )
 target_include_directories(optistrain_core PUBLIC include PRIVATE src)
 target_include_directories(optistrain_core SYSTEM PRIVATE ${CERES_INCLUDE_DIR})
@@ -19,7 +21,8 @@ endif()
 if(OPTISTRAIN_BUILD_PYTHON)
   find_package(Python 3.10 REQUIRED COMPONENTS Interpreter Development.Module)
   find_package(pybind11 CONFIG REQUIRED)
-  pybind11_add_module(_core MODULE bindings/module.cpp bindings/bind_match.cpp bindings/bind_filter.cpp)
+  pybind11_add_module(_core MODULE bindings/module.cpp bindings/bind_match.cpp bindings/bind_filter.cpp
+    bindings/bind_strain.cpp)
   target_link_libraries(_core PRIVATE optistrain_core)
   install(TARGETS _core LIBRARY DESTINATION optistrain)
 endif()

@@ -29,5 +29,6 @@ inline ImageView view_of(const carray<float>& img, const char* name) {
 // Registration functions, one per topic file, called from module.cpp.
 void register_match(py::module_& m);
 void register_filter(py::module_& m);
+void register_strain(py::module_& m);
 
 }  // namespace optistrain::bindings

@@ -23,4 +23,5 @@ PYBIND11_MODULE(_core, m) {
 
   bindings::register_match(m);
   bindings::register_filter(m);
+  bindings::register_strain(m);
 }

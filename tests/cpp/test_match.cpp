@@ -247,6 +247,8 @@ SyntheticPair mixed_pair() {
   return p;
 }
 
+// match_points with 1, 2 and 3 threads (5x5 LM fit + 2 image-shift refinements: every code path
+// that keeps per-thread state) gives the same u, score and status bit for bit.
 TEST(ThreadInvariance, MatchPointsBitwiseIdentical) {
   const SyntheticPair p = mixed_pair();
   int rows, cols;
@@ -275,6 +277,8 @@ Results run_propagate(const SyntheticPair& p, const std::vector<double>& centres
   return r;
 }
 
+// match_propagate's waves fix the order of work, so 1, 2 and 3 threads give bitwise identical
+// results and the same number of full searches (the flat patch also makes it re-seed).
 TEST(ThreadInvariance, MatchPropagateBitwiseIdentical) {
   const SyntheticPair p = mixed_pair();
   int rows, cols;

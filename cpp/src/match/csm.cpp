@@ -50,12 +50,13 @@ Status CsmSurface::set_block(const ImageView& ref, int x0, int y0, int n, double
 }
 
 Status CsmSurface::search(const ImageView& cur, int x0, int y0, const Window& wanted, double k, double gain,
-                          double offset) {
+                          double offset, const RawCorrelation* raw) {
   window_ = Window{};
   values_.clear();
   if (n_ <= 0) return Status::low_texture;
   const int n = n_;
   const double mean = mean_, s_tt = s_tt_;
+  const double c0 = raw ? raw->c0 : mean;  // grey level subtracted from both images
   const std::size_t nn = static_cast<std::size_t>(n) * n;
 
   // Keep only candidates whose block lies inside the current image.
@@ -68,11 +69,11 @@ Status CsmSurface::search(const ImageView& cur, int x0, int y0, const Window& wa
   window_ = w;
   const int nx = w.width(), ny = w.height();
 
-  // Search area, photometrically mapped, shifted by the template mean and zero-padded to whole lane groups.
+  // Search area b'' = gain * b + offset - c0, zero-padded to whole lane groups.
   const int area_rows = n + ny - 1, area_cols = n + nx - 1;
   const int row_len = correlate_row_length(n, nx);
   area_.resize(static_cast<std::size_t>(area_rows) * row_len);
-  const float fgain = static_cast<float>(gain), fshift = static_cast<float>(offset - mean);
+  const float fgain = static_cast<float>(gain), fshift = static_cast<float>(offset - c0);
   for (int r = 0; r < area_rows; ++r) {
     const float* src = cur.row(y0 + w.dy_min + r) + x0 + w.dx_min;
     float* dst = area_.data() + static_cast<std::size_t>(r) * row_len;
@@ -80,7 +81,7 @@ Status CsmSurface::search(const ImageView& cur, int x0, int y0, const Window& wa
     std::fill(dst + area_cols, dst + row_len, 0.0f);
   }
 
-  // Sliding n x n box sums of b' and b'^2 for every candidate: rows first, then columns.
+  // Sliding n x n box sums of b'' and b''^2 for every candidate: rows first, then columns.
   const std::size_t cells = static_cast<std::size_t>(nx) * ny;
   std::vector<double>& hs = box_sum_;  // horizontal sums, area_rows x nx, then reused
   std::vector<double>& hq = box_sq_;
@@ -97,8 +98,19 @@ Status CsmSurface::search(const ImageView& cur, int x0, int y0, const Window& wa
       s += in - out, q += in * in - out * out;
     }
   }
-  corr_.resize(cells);
-  cross_correlate(tmpl_.data(), n, area_.data(), row_len, nx, ny, corr_.data());
+  // raw_[i] = sum (a - c0) b'' per candidate: from the kernel (c0 = mean, so a - c0 is the
+  // zero-mean template), or from the caller's shared sums.
+  raw_.resize(cells);
+  if (raw) {
+    const Window& rw = raw->window;
+    for (int dy = 0; dy < ny; ++dy)
+      for (int dx = 0; dx < nx; ++dx)
+        raw_[dy * nx + dx] = raw->values[(w.dy_min + dy - rw.dy_min) * rw.width() + (w.dx_min + dx - rw.dx_min)];
+  } else {
+    corr_.resize(cells);
+    cross_correlate(tmpl_.data(), n, area_.data(), row_len, nx, ny, corr_.data());
+    std::copy(corr_.begin(), corr_.end(), raw_.begin());
+  }
 
   // Vertical sliding sums turn the row sums into n x n box sums, in place (row dy of hs/hq then
   // holds the box starting at candidate row dy).
@@ -113,15 +125,18 @@ Status CsmSurface::search(const ImageView& cur, int x0, int y0, const Window& wa
     }
   }
 
-  // One branch-free pass over the candidates (vectorised by the compiler).
+  // One branch-free pass over the candidates (vectorised by the compiler). With m = mean - c0:
+  //   S_tb = raw - m sum b'',  sum (a - b)^2 = sum (a - c0 - b'')^2 = S_tt + n m^2 - 2 raw + sum b''^2.
   values_.resize(cells);
   const double inv_nn = 1.0 / static_cast<double>(nn), floor_b = 1e-12 * s_tt;
+  const double m = mean - c0, a_sq = s_tt + static_cast<double>(nn) * m * m;
   const double* box_s = hs.data();
   const double* box_q = hq.data();
   for (std::size_t i = 0; i < cells; ++i) {
-    const double s_tb = corr_[i], q = box_q[i];
+    const double q = box_q[i];
+    const double s_tb = raw_[i] - m * box_s[i];
     const double v_b = q - box_s[i] * box_s[i] * inv_nn;
-    const double nmse = std::max(0.0, (s_tt - 2.0 * s_tb + q) / s_tt);
+    const double nmse = std::max(0.0, (a_sq - 2.0 * raw_[i] + q) / s_tt);
     const double r_coef = s_tb / std::sqrt(std::max(v_b, floor_b) * s_tt);
     // A constant candidate block has no correlation with anything.
     values_[i] = v_b > floor_b ? r_coef / (1.0 + k * nmse) : 0.0;

@@ -54,6 +54,9 @@ struct Fit {
     // The paper starts LM with damping d0 = 1e-7; TinySolver's damping is 1 / radius.
     solver.options.initial_trust_region_radius = 1e7;
     solver.options.max_num_iterations = 50;
+    // Ceres 2.1 compares the cost change with this *absolutely*; its default (1e-6) stops the
+    // fit of a peak of height ~1 early (errors ~2e-5 px on exact data). Step size decides instead.
+    solver.options.function_tolerance = 0.0;
   }
 
   SubpixelEstimate run(const double* v) {

@@ -17,6 +17,15 @@ struct Window {
   bool empty() const { return width() <= 0 || height() <= 0; }
 };
 
+// Correlation sums computed elsewhere for one block (e.g. from cells shared by overlapping
+// blocks): values[(dy - window.dy_min) * window.width() + dx - window.dx_min] =
+// sum over the block of (a - c0) * (gain * b + offset - c0), for the candidates of `window`.
+struct RawCorrelation {
+  const double* values = nullptr;
+  Window window;
+  double c0 = 0.0;
+};
+
 // The CSM of one reference block against each candidate of a window, with the per-thread
 // scratch buffers it needs (reuse one instance per thread: evaluate() does not allocate
 // once its buffers have grown to the largest window seen).
@@ -30,9 +39,10 @@ class CsmSurface {
   // Evaluates the template against the candidates (x0 + dx, y0 + dy) of `cur` for (dx, dy) in
   // `wanted`, clipped to the candidates whose block lies inside `cur`. Returns ok, or outside
   // when no candidate is inside.
-  // cur's grey levels are mapped b -> gain * b + offset first.
+  // cur's grey levels are mapped b -> gain * b + offset first. With `raw` (whose window must
+  // contain `wanted`) its sums replace the correlation kernel; only the box sums are computed.
   Status search(const ImageView& cur, int x0, int y0, const Window& wanted, double k, double gain = 1.0,
-                double offset = 0.0);
+                double offset = 0.0, const RawCorrelation* raw = nullptr);
 
   // set_block(ref, x0, y0, ...) then search(cur, x0, y0, ...).
   Status evaluate(const ImageView& ref, const ImageView& cur, int x0, int y0, int n,
@@ -52,7 +62,7 @@ class CsmSurface {
   int n_ = 0;
   double mean_ = 0.0, s_tt_ = 0.0;
   std::vector<float> tmpl_, area_, corr_;
-  std::vector<double> box_sum_, box_sq_, values_;
+  std::vector<double> box_sum_, box_sq_, raw_, values_;
 };
 
 }  // namespace optistrain::match
