@@ -12,7 +12,8 @@ it reports:
   optistrain block centres;
 * OpenPIV's extended_search_area_piv (if installed) on its own grid.
 
-Times are medians over ``--repeats`` runs (wall clock, and process CPU time over all threads).
+Times are medians over ``--repeats`` runs (wall clock, and process CPU time over all threads),
+the runs interleaved: every method once per round.
 Accuracy: RMS of the error vector's length over the points the method reports valid, the same
 RMS without the gross failures, and the number of gross failures (|error| > 0.5 px).
 
@@ -204,16 +205,12 @@ def cases(size, names):
     return {name: fields[name] for name in names}
 
 
-def time_method(run, ref, cur, threads, repeats):
-    """Median wall and CPU seconds over `repeats` runs, and the last run's estimate."""
-    walls, cpus = [], []
-    for _ in range(repeats):
-        gc.collect()
-        w0, c0 = time.perf_counter(), time.process_time()
-        estimate = run(ref, cur, threads)
-        walls.append(time.perf_counter() - w0)
-        cpus.append(time.process_time() - c0)
-    return statistics.median(walls), statistics.median(cpus), walls, estimate
+def timed(run, ref, cur, threads):
+    """Wall and CPU seconds of one run, and its estimate."""
+    gc.collect()
+    w0, c0 = time.perf_counter(), time.process_time()
+    estimate = run(ref, cur, threads)
+    return time.perf_counter() - w0, time.process_time() - c0, estimate
 
 
 def rms(x):
@@ -230,14 +227,24 @@ def score(estimate, field):
 
 
 def run_case(field, size, repeats, threads, table):
+    """Rows of results; the repeats are interleaved (every method once per round) so that load
+    changes on a shared machine spread over all methods alike."""
     ref, cur = synthetic.pair((size, size), field=field, noise=1.0, seed=1)
+    walls = {name: [] for name, _ in table}
+    cpus = {name: [] for name, _ in table}
+    estimates = {}
+    for round_ in range(repeats):
+        for name, run in table:
+            wall, cpu, estimates[name] = timed(run, ref, cur, threads)
+            walls[name].append(wall)
+            cpus[name].append(cpu)
+        print(f"  round {round_ + 1}/{repeats} done", flush=True)
     rows = []
-    for name, run in table:
-        wall, cpu, walls, estimate = time_method(run, ref, cur, threads, repeats)
-        row = dict(method=name, time_s=wall, cpu_s=cpu, times_s=walls, **score(estimate, field))
-        row["points_per_s"] = row["points"] / wall
+    for name, _ in table:
+        row = dict(method=name, time_s=statistics.median(walls[name]), cpu_s=statistics.median(cpus[name]),
+                   times_s=walls[name], cpu_times_s=cpus[name], **score(estimates[name], field))
+        row["points_per_s"] = row["points"] / row["time_s"]
         rows.append(row)
-        print(f"  {name:<28s} {wall:8.3f} s", flush=True)
     reference = {r["method"]: r["time_s"] for r in rows[:2]}
     for row in rows:
         row["vs_propagate"] = row["time_s"] / reference["optistrain propagate"]
@@ -290,7 +297,7 @@ def environment(args):
     return dict(date=datetime.datetime.now().isoformat(timespec="seconds"), cpu=_cpu_model(),
                 logical_cpus=os.cpu_count(), python=platform.python_version(), numpy=np.__version__,
                 opencv=cv2.__version__, openpiv=openpiv_version, optistrain=optistrain.__version__,
-                git_head=git_head(), size=args.size, repeats=args.repeats, threads=args.threads,
+                git_head=git_head(), load_average=list(os.getloadavg()), size=args.size, repeats=args.repeats, threads=args.threads,
                 block=BLOCK, step=STEP, search=SEARCH)
 
 
@@ -334,7 +341,8 @@ def main(argv=None):
     table = methods()
     env = environment(args)
     print(f"{args.size}x{args.size} px, 8-bit, noise 1 GL; block {BLOCK}, step {STEP}, search ±{SEARCH}; "
-          f"{args.repeats} repeats (medians), {args.threads} threads; {env['cpu']}, {env['logical_cpus']} CPUs")
+          f"{args.repeats} repeats (medians), {args.threads} threads; {env['cpu']}, {env['logical_cpus']} CPUs; "
+          f"load average {' '.join(f'{x:.2f}' for x in env['load_average'])}")
     warm_up(table, args.threads)
     results = {}
     for case, field in cases(args.size, args.cases).items():

@@ -97,34 +97,47 @@ def print_tables(results):
             print(f"{name:<10s} {config:<18s} {r['rms_bias']:9.4f} {r['rms_error']:10.4f}")
 
 
+STYLES = {"paper, gaussian": ("C0", "-"), "paper, 3-point": ("C1", "--"),
+          "default, gaussian": ("C2", "-"), "default, 3-point": ("C3", "--")}
+
+
 def plot(results, path):
+    """Top row: bias along the shift; bottom row: std along (thick) and across (thin) it."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(results), figsize=(6 * len(results), 4.2), sharey=True)
-    for ax, (name, by_config) in zip(np.atleast_1d(axes), results.items()):
+    fig, axes = plt.subplots(2, len(results), figsize=(6 * len(results), 7.5), sharex=True, sharey="row",
+                             squeeze=False)
+    for col, (name, by_config) in enumerate(results.items()):
+        top, bottom = axes[0, col], axes[1, col]
         for config, r in by_config.items():
-            bias, std = np.array(r["bias"]), np.array(r["std"])
-            line, = ax.plot(SHIFTS, bias, marker="o", ms=3, label=f"{config} (RMS bias {r['rms_bias']:.4f})")
-            ax.fill_between(SHIFTS, bias - std, bias + std, color=line.get_color(), alpha=0.12)
-        ax.axhline(0.0, color="k", lw=0.6)
-        ax.set_title(f"shift along {name}: u = s x {DIRECTIONS[name].tolist()}")
-        ax.set_xlabel("sub-pixel shift s (px)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    np.atleast_1d(axes)[0].set_ylabel("bias along the shift (px), band: ±1 std")
-    fig.suptitle(f"optistrain peak locking: block {BLOCK}, step {STEP}, 8-bit, noise 1 GL")
-    fig.tight_layout()
+            colour, dash = STYLES[config]
+            top.plot(SHIFTS, r["bias"], color=colour, ls=dash, marker="o", ms=3,
+                     label=f"{config} (RMS bias {r['rms_bias']:.4f})")
+            bottom.plot(SHIFTS, r["std"], color=colour, ls=dash, lw=2, label=f"{config}, along")
+            bottom.plot(SHIFTS, r["std_across"], color=colour, ls=dash, lw=0.8, label=f"{config}, across")
+        top.axhline(0.0, color="k", lw=0.6)
+        top.set_title(f"shift u = s x {DIRECTIONS[name].tolist()}")
+        bottom.set_xlabel("sub-pixel shift s (px)")
+        for ax in (top, bottom):
+            ax.grid(alpha=0.3)
+        top.legend(fontsize=8)
+    axes[0, 0].set_ylabel("bias along the shift (px)")
+    axes[1, 0].set_ylabel("std of the error (px)")
+    fig.legend(*axes[1, 0].get_legend_handles_labels(), loc="lower center", ncol=4, fontsize=8)
+    fig.suptitle(f"optistrain peak locking: block {BLOCK}, step {STEP}, 8-bit, noise 1 GL; "
+                 "std: thick along the shift, thin across it")
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     print(f"wrote {path}")
 
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--size", type=int, default=512, help="image side, px (default 512: ~900 points)")
+    p.add_argument("--size", type=int, default=1024, help="image side, px (default 1024: 3844 points)")
     p.add_argument("--threads", type=int, default=os.cpu_count())
     p.add_argument("--seed", type=int, default=3)
     p.add_argument("--quick", action="store_true",

@@ -4,6 +4,7 @@ add_library(optistrain_core STATIC
   src/match/csm.cpp
   src/match/subpixel.cpp
   src/match/match_points.cpp
+  src/match/match_grid.cpp
   src/match/propagate.cpp
   src/filter/outliers.cpp
   src/filter/smooth.cpp
@@ -13,7 +14,8 @@ add_library(optistrain_core STATIC
 target_include_directories(optistrain_core PUBLIC include PRIVATE src)
 target_include_directories(optistrain_core SYSTEM PRIVATE ${CERES_INCLUDE_DIR})
 target_link_libraries(optistrain_core PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX)
-target_compile_options(optistrain_core PRIVATE -Wall -Wextra)
+# No errno from sqrt target_compile_options(optistrain_core PRIVATE -Wall -Wextra) co.: lets GCC vectorise loops that call them (results are unchanged).
+target_compile_options(optistrain_core PRIVATE -Wall -Wextra -fno-math-errno)
 if(OPTISTRAIN_ARCH)
   target_compile_options(optistrain_core PRIVATE -march=${OPTISTRAIN_ARCH})
 endif()

@@ -119,7 +119,9 @@ def test_propagation_matches_full_search():
     prop = optistrain.match(ref, cur, strategy="propagate", **raw)
     both = full.valid & prop.valid
     assert both.mean() > 0.85
-    np.testing.assert_allclose(prop.u[both], full.u[both], atol=1e-6)
+    # The full search shares correlation sums between overlapping blocks: same sums, other
+    # float rounding, hence 1e-4 px rather than bitwise.
+    np.testing.assert_allclose(prop.u[both], full.u[both], atol=1e-4)
     err = {name: rms(f.u[f.valid] - synthetic.truth(field, f.points[f.valid])) for name, f in
            (("full", full), ("prop", prop))}
     assert err["prop"] <= err["full"] + 1e-3 and err["prop"] < 0.05

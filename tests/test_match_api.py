@@ -101,6 +101,19 @@ def test_results_do_not_depend_on_thread_count(shifted_pair):
             np.testing.assert_array_equal(one.status, other.status)
 
 
+@pytest.mark.parametrize("block, step", [(32, 16), (32, 8), (30, 10), (32, 12)])
+def test_shared_cell_search_equals_per_point_search(shifted_pair, block, step):
+    # strategy="full" shares correlations between overlapping blocks (when block is a multiple
+    # of step); giving explicit zero search centres takes the plain per-point path.
+    ref, cur, _ = shifted_pair
+    raw = dict(block=block, step=step, search=6, outliers=None, smooth=0)
+    shared = optistrain.match(ref, cur, **raw)
+    plain = optistrain.match(ref, cur, search_centres=np.zeros((len(shared.points), 2)), **raw)
+    np.testing.assert_array_equal(shared.status, plain.status)
+    np.testing.assert_allclose(shared.u, plain.u, atol=1e-4)
+    np.testing.assert_allclose(shared.score, plain.score, atol=1e-5)
+
+
 def test_same_inputs_same_outputs(shifted_pair):
     ref, cur, _ = shifted_pair
     a = optistrain.match(ref, cur, block=32, step=16, search=6)

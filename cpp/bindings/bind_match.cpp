@@ -1,6 +1,7 @@
 // Bindings of two-image matching: settings, full search, propagation, CSM surfaces.
 #include "common.hpp"
 #include "optistrain/match/csm.hpp"
+#include "optistrain/match/match_grid.hpp"
 #include "optistrain/match/match_points.hpp"
 #include "optistrain/match/propagate.hpp"
 
@@ -42,6 +43,24 @@ py::tuple match_points(const carray<float>& ref, const carray<float>& cur, const
   {
     py::gil_scoped_release release;
     match::match_points(r, c, centres.data(), sc, act, n, s, out);
+  }
+  return result;
+}
+
+py::tuple match_grid(const carray<float>& ref, const carray<float>& cur, int x0, int y0, int step, int rows,
+                     int cols, const py::object& active, const match::Settings& s) {
+  const ImageView r = view_of(ref, "ref"), c = view_of(cur, "cur");
+  require(rows > 0 && cols > 0 && step > 0, "the grid must have rows, cols and step > 0");
+  require(x0 >= 0 && y0 >= 0 && x0 + (cols - 1) * step + s.block <= r.width &&
+              y0 + (rows - 1) * step + s.block <= r.height,
+          "the block grid must lie inside the reference image");
+  const std::size_t n = static_cast<std::size_t>(rows) * static_cast<std::size_t>(cols);
+  const std::uint8_t* act = optional_mask(active, n);
+  match::PointResults out;
+  py::tuple result = allocate_results(n, &out);
+  {
+    py::gil_scoped_release release;
+    match::match_grid(r, c, match::BlockGrid{x0, y0, step, rows, cols}, act, s, out);
   }
   return result;
 }
@@ -112,6 +131,10 @@ void register_match(py::module_& m) {
   m.def("match_points", &match_points, py::arg("ref").noconvert(), py::arg("cur").noconvert(),
         py::arg("centres").noconvert(), py::arg("search_centres"), py::arg("active"), py::arg("settings"),
         "Match blocks at (n, 2) centres; returns (u (n, 2), score (n,), status (n,)).");
+  m.def("match_grid", &match_grid, py::arg("ref").noconvert(), py::arg("cur").noconvert(), py::arg("x0"),
+        py::arg("y0"), py::arg("step"), py::arg("rows"), py::arg("cols"), py::arg("active"), py::arg("settings"),
+        "Full search on a rows x cols block grid (top-left of block (i, j) at x0 + j step, y0 + i step), sharing "
+        "correlations between overlapping blocks; returns (u, score, status).");
   m.def("match_propagate", &match_propagate, py::arg("ref").noconvert(), py::arg("cur").noconvert(),
         py::arg("centres").noconvert(), py::arg("rows"), py::arg("cols"), py::arg("active"), py::arg("settings"),
         py::arg("propagation"),

@@ -8,6 +8,13 @@ from . import filters, grid, synthetic
 from .field import Field
 from .matching import match, similarity_map
 from .status import Status
+from .strain import StrainField, strain
+from .gauges import Gauges, extensometer, strain_gauge
+from .calibration import Calibration, calibrate
+from .frames import FrameError, read_frames
+from .results import load
+from .track import Track, track
 
 __version__ = "0.1.0"
-__all__ = ["Field", "Status", "filters", "grid", "match", "similarity_map", "synthetic", "__version__"]
+__all__ = ["Calibration", "Field", "Gauges", "calibrate", "Status", "StrainField", "extensometer", "strain", "strain_gauge", "filters", "grid", "match", "similarity_map", "synthetic", "__version__",
+           "FrameError", "Track", "load", "read_frames", "track"]

@@ -157,7 +157,10 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
 
     centres, grid_shape = block_grid(ref.shape, block, step)
     active = inside_roi(centres, roi)
-    if strategy == "full":
+    if strategy == "full" and search_centres is None:
+        x0, y0 = (int(round(v - (block - 1) / 2)) for v in centres[0])
+        u, score, status = _core.match_grid(ref, cur, x0, y0, step, *grid_shape, active, settings)
+    elif strategy == "full":
         if search_centres is not None:
             search_centres = np.asarray(search_centres, dtype=np.float64)
             if search_centres.shape != centres.shape or not np.isfinite(search_centres).all():

@@ -13,6 +13,32 @@
 #include "optistrain/match/correlate.hpp"
 
 namespace optistrain::match {
+namespace {
+
+// CSM of every candidate from its sums, in one branch-free pass (vectorised; run-time dispatch
+// to AVX-512/AVX2 clones in a portable build). With m = mean(a) - c0:
+//   S_tb = raw - m sum b'',  V_b = sum b''^2 - (sum b'')^2 / n,
+//   sum (a - b)^2 = sum (a - c0 - b'')^2 = S_tt + n m^2 - 2 raw + sum b''^2   (= a_sq - 2 raw + q).
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+__attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+#endif
+void csm_from_sums(const double* raw, const double* box_s, const double* box_q, std::size_t cells, double m,
+                   double a_sq, double s_tt, double inv_nn, double k, double* out) {
+  const double floor_b = 1e-12 * s_tt;
+  for (std::size_t i = 0; i < cells; ++i) {
+    const double q = box_q[i];
+    const double s_tb = raw[i] - m * box_s[i];
+    const double v_b = q - box_s[i] * box_s[i] * inv_nn;
+    const double nmse = std::max(0.0, (a_sq - 2.0 * raw[i] + q) / s_tt);
+    // The sums need double (they cancel); the final sqrt and division are safe in float and
+    // twice as fast: CSM = S_tb / (sqrt(S_tt V_b) (1 + k NMSE)).
+    const float den = std::sqrt(static_cast<float>(std::max(v_b, floor_b) * s_tt)) * static_cast<float>(1.0 + k * nmse);
+    const float csm = static_cast<float>(s_tb) / den;
+    out[i] = v_b > floor_b ? csm : 0.0;  // a constant candidate correlates with nothing
+  }
+}
+
+}  // namespace
 
 Status CsmSurface::evaluate(const ImageView& ref, const ImageView& cur, int x0, int y0, int n,
                             const Window& wanted, double k, double min_std, double gain, double offset) {
@@ -87,17 +113,23 @@ Status CsmSurface::search(const ImageView& cur, int x0, int y0, const Window& wa
   std::vector<double>& hq = box_sq_;
   hs.resize(static_cast<std::size_t>(area_rows) * nx);  // every entry is written below
   hq.resize(static_cast<std::size_t>(area_rows) * nx);
-  for (int r = 0; r < area_rows; ++r) {
-    const float* a = area_.data() + static_cast<std::size_t>(r) * row_len;
-    double s = 0.0, q = 0.0;
-    for (int c = 0; c < n; ++c) s += a[c], q += double(a[c]) * a[c];
-    for (int dx = 0;; ++dx) {
-      hs[r * nx + dx] = s, hq[r * nx + dx] = q;
-      if (dx + 1 >= nx) break;
-      const double out = a[dx], in = a[dx + n];
-      s += in - out, q += in * in - out * out;
+  // Row sums: the sliding updates are dependency chains, so each pass runs over all rows at once
+  // (independent chains) instead of along one row.
+  row_s_.assign(area_rows, 0.0), row_q_.assign(area_rows, 0.0);
+  for (int c = 0; c < n; ++c)
+    for (int r = 0; r < area_rows; ++r) {
+      const double v = area_[static_cast<std::size_t>(r) * row_len + c];
+      row_s_[r] += v, row_q_[r] += v * v;
     }
-  }
+  for (int dx = 0; dx < nx; ++dx)
+    for (int r = 0; r < area_rows; ++r) {
+      hs[r * nx + dx] = row_s_[r], hq[r * nx + dx] = row_q_[r];
+      if (dx + 1 < nx) {
+        const float* a = area_.data() + static_cast<std::size_t>(r) * row_len;
+        const double out = a[dx], in = a[dx + n];
+        row_s_[r] += in - out, row_q_[r] += in * in - out * out;
+      }
+    }
   // raw_[i] = sum (a - c0) b'' per candidate: from the kernel (c0 = mean, so a - c0 is the
   // zero-mean template), or from the caller's shared sums.
   raw_.resize(cells);
@@ -113,34 +145,27 @@ Status CsmSurface::search(const ImageView& cur, int x0, int y0, const Window& wa
   }
 
   // Vertical sliding sums turn the row sums into n x n box sums, in place (row dy of hs/hq then
-  // holds the box starting at candidate row dy).
-  for (int dx = 0; dx < nx; ++dx) {
-    double s = 0.0, q = 0.0;
-    for (int r = 0; r < n; ++r) s += hs[r * nx + dx], q += hq[r * nx + dx];
-    for (int dy = 0;; ++dy) {
-      const double s_out = hs[dy * nx + dx], q_out = hq[dy * nx + dx];
-      hs[dy * nx + dx] = s, hq[dy * nx + dx] = q;
-      if (dy + 1 >= ny) break;
-      s += hs[(dy + n) * nx + dx] - s_out, q += hq[(dy + n) * nx + dx] - q_out;
+  // holds the box starting at candidate row dy); the loops over dx vectorise.
+  box_col_s_.assign(nx, 0.0), box_col_q_.assign(nx, 0.0);
+  for (int r = 0; r < n; ++r)
+    for (int dx = 0; dx < nx; ++dx) box_col_s_[dx] += hs[r * nx + dx], box_col_q_[dx] += hq[r * nx + dx];
+  for (int dy = 0; dy < ny; ++dy) {
+    double* row_s = hs.data() + static_cast<std::size_t>(dy) * nx;
+    double* row_q = hq.data() + static_cast<std::size_t>(dy) * nx;
+    const double* in_s = row_s + static_cast<std::size_t>(n) * nx;
+    const double* in_q = row_q + static_cast<std::size_t>(n) * nx;
+    const bool last = dy + 1 >= ny;
+    for (int dx = 0; dx < nx; ++dx) {
+      const double out_s = row_s[dx], out_q = row_q[dx];
+      row_s[dx] = box_col_s_[dx], row_q[dx] = box_col_q_[dx];
+      if (!last) box_col_s_[dx] += in_s[dx] - out_s, box_col_q_[dx] += in_q[dx] - out_q;
     }
   }
 
-  // One branch-free pass over the candidates (vectorised by the compiler). With m = mean - c0:
-  //   S_tb = raw - m sum b'',  sum (a - b)^2 = sum (a - c0 - b'')^2 = S_tt + n m^2 - 2 raw + sum b''^2.
   values_.resize(cells);
-  const double inv_nn = 1.0 / static_cast<double>(nn), floor_b = 1e-12 * s_tt;
-  const double m = mean - c0, a_sq = s_tt + static_cast<double>(nn) * m * m;
-  const double* box_s = hs.data();
-  const double* box_q = hq.data();
-  for (std::size_t i = 0; i < cells; ++i) {
-    const double q = box_q[i];
-    const double s_tb = raw_[i] - m * box_s[i];
-    const double v_b = q - box_s[i] * box_s[i] * inv_nn;
-    const double nmse = std::max(0.0, (a_sq - 2.0 * raw_[i] + q) / s_tt);
-    const double r_coef = s_tb / std::sqrt(std::max(v_b, floor_b) * s_tt);
-    // A constant candidate block has no correlation with anything.
-    values_[i] = v_b > floor_b ? r_coef / (1.0 + k * nmse) : 0.0;
-  }
+  const double m = mean - c0;
+  csm_from_sums(raw_.data(), hs.data(), hq.data(), cells, m, s_tt + static_cast<double>(nn) * m * m, s_tt,
+                1.0 / static_cast<double>(nn), k, values_.data());
   return Status::ok;
 }
 

@@ -108,11 +108,12 @@ PointMatcher::PointMatcher(const Settings& s) : impl_(new Impl) { impl_->setting
 PointMatcher::~PointMatcher() { delete impl_; }
 
 void PointMatcher::match(const ImageView& ref, const ImageView& cur, int x0, int y0, int cx, int cy,
-                         int half, double* u, double* score, std::uint8_t* status) {
+                         int half, double* u, double* score, std::uint8_t* status, const RawCorrelation* raw) {
   const Settings& s = impl_->settings;
   u[0] = cx, u[1] = cy, *score = 0.0;
   const Window wanted{cx - half, cx + half, cy - half, cy + half};
-  Status st = impl_->surface.evaluate(ref, cur, x0, y0, s.block, wanted, s.k, s.min_std, s.gain, s.offset);
+  Status st = impl_->surface.set_block(ref, x0, y0, s.block, s.min_std);
+  if (st == Status::ok) st = impl_->surface.search(cur, x0, y0, wanted, s.k, s.gain, s.offset, raw);
   if (st != Status::ok) {
     *status = static_cast<std::uint8_t>(st);
     return;

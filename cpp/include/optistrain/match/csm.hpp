@@ -62,7 +62,7 @@ class CsmSurface {
   int n_ = 0;
   double mean_ = 0.0, s_tt_ = 0.0;
   std::vector<float> tmpl_, area_, corr_;
-  std::vector<double> box_sum_, box_sq_, raw_, values_;
+  std::vector<double> box_sum_, box_sq_, box_col_s_, box_col_q_, row_s_, row_q_, raw_, values_;
 };
 
 }  // namespace optistrain::match

@@ -6,6 +6,7 @@
 #include <cstdint>
 
 #include "optistrain/image_view.hpp"
+#include "optistrain/match/csm.hpp"
 #include "optistrain/match/settings.hpp"
 #include "optistrain/status.hpp"
 
@@ -31,9 +32,10 @@ class PointMatcher {
   PointMatcher(const PointMatcher&) = delete;
   PointMatcher& operator=(const PointMatcher&) = delete;
 
-  // Writes u (2 values), score and status for the block with top-left (x0, y0).
+  // Writes u (2 values), score and status for the block with top-left (x0, y0). With `raw`,
+  // the integer search uses those precomputed correlation sums (see RawCorrelation).
   void match(const ImageView& ref, const ImageView& cur, int x0, int y0, int cx, int cy, int half,
-             double* u, double* score, std::uint8_t* status);
+             double* u, double* score, std::uint8_t* status, const RawCorrelation* raw = nullptr);
 
  private:
   struct Impl;

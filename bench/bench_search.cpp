@@ -1,0 +1,159 @@
+// Google Benchmark of the integer search's hot path, one block per iteration (so the Time column
+// is the time per block):
+//   BM_CrossCorrelate  match::cross_correlate: the raw n x n template x (2s+1)^2 candidates kernel;
+//   BM_CsmEvaluate     match::CsmSurface::evaluate: the whole CSM surface of one block (template
+//                      statistics, area copy, box sums, the correlation, the CSM values).
+// Arguments: block side n = 16/32/64, search half-width s = 8/16.
+// Counters (over the wall-clock time of the timed loop): GFLOP/s of the correlation (2 n^2 (2s+1)^2 useful flops per block: one multiply and
+// one add per template pixel and candidate; the evaluate() row counts the same flops, so its
+// figure is the correlation-equivalent rate) and peak_frac, that rate over one core's FMA peak:
+//   peak = 1 core x clock (first "cpu MHz" of /proc/cpuinfo) x 2 FMA units x lanes x 2 flops,
+//   lanes = 16 (AVX-512, if the CPU has avx512f), 8 (AVX2), else 4 (SSE).
+// The assumption is printed on stderr and stored in the context (--benchmark_format=json).
+#include <benchmark/benchmark.h>
+
+#include <chrono>
+#include <cstdio>
+#include <fstream>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "optistrain/image_view.hpp"
+#include "optistrain/match/correlate.hpp"
+#include "optistrain/match/csm.hpp"
+
+namespace {
+
+using optistrain::ImageView;
+namespace match = optistrain::match;
+
+struct Peak {
+  double mhz = 0.0;
+  int lanes = 8;
+  const char* isa = "AVX2";
+  double flops() const { return 1.0 * mhz * 1e6 * 2 * lanes * 2; }  // 1 core, 2 FMA units, 2 flops/FMA
+};
+
+double cpu_mhz() {
+  std::ifstream in("/proc/cpuinfo");
+  for (std::string line; std::getline(in, line);) {
+    if (line.rfind("cpu MHz", 0) == 0) {
+      const auto colon = line.find(':');
+      if (colon != std::string::npos) return std::stod(line.substr(colon + 1));
+    }
+  }
+  return 0.0;
+}
+
+Peak detect_peak() {
+  Peak p;
+  p.mhz = cpu_mhz();
+  __builtin_cpu_init();
+  if (__builtin_cpu_supports("avx512f")) {
+    p.lanes = 16, p.isa = "AVX-512";
+  } else if (__builtin_cpu_supports("avx2")) {
+    p.lanes = 8, p.isa = "AVX2";
+  } else {
+    p.lanes = 4, p.isa = "SSE";
+  }
+  return p;
+}
+
+const Peak& peak() {
+  static const Peak p = detect_peak();
+  return p;
+}
+
+std::vector<float> random_floats(std::size_t count, unsigned seed, float lo, float hi) {
+  std::mt19937 gen(seed);
+  std::uniform_real_distribution<float> dist(lo, hi);
+  std::vector<float> v(count);
+  for (auto& x : v) x = dist(gen);
+  return v;
+}
+
+// Wall-clock seconds of the timed loop, measured here so that the counters are plain numbers
+// (Google Benchmark's rate counters would print them with a "/s" suffix).
+class LoopClock {
+ public:
+  LoopClock() : start_(std::chrono::steady_clock::now()) {}
+  double seconds() const { return std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count(); }
+
+ private:
+  std::chrono::steady_clock::time_point start_;
+};
+
+void set_counters(benchmark::State& state, double seconds, int n, int candidates_per_side) {
+  const double flops = 2.0 * n * n * candidates_per_side * candidates_per_side * state.iterations();
+  const double rate = seconds > 0 ? flops / seconds : 0.0;
+  state.SetItemsProcessed(state.iterations());  // items = blocks
+  state.counters["GFLOP/s"] = rate * 1e-9;
+  state.counters["peak_frac"] = peak().mhz > 0 ? rate / peak().flops() : 0.0;
+}
+
+// The kernel alone: zero-mean-like template, a search area padded as the kernel requires.
+void BM_CrossCorrelate(benchmark::State& state) {
+  const int n = static_cast<int>(state.range(0)), s = static_cast<int>(state.range(1));
+  const int count = 2 * s + 1;
+  const int row_len = match::correlate_row_length(n, count);
+  const int rows = n + count - 1;
+  const auto tmpl = random_floats(static_cast<std::size_t>(n) * n, 1, -50.f, 50.f);
+  std::vector<float> area(static_cast<std::size_t>(rows) * row_len, 0.0f);
+  const auto values = random_floats(area.size(), 2, -50.f, 50.f);
+  for (int r = 0; r < rows; ++r)
+    for (int c = 0; c < n + count - 1; ++c) area[r * row_len + c] = values[r * row_len + c];
+  std::vector<float> out(static_cast<std::size_t>(count) * count);
+  const LoopClock clock;
+  for (auto _ : state) {
+    match::cross_correlate(tmpl.data(), n, area.data(), row_len, count, count, out.data());
+    benchmark::DoNotOptimize(out.data());
+    benchmark::ClobberMemory();
+  }
+  set_counters(state, clock.seconds(), n, count);
+}
+
+// One block's whole CSM surface, in the middle of a 256 x 256 random image pair.
+void BM_CsmEvaluate(benchmark::State& state) {
+  const int n = static_cast<int>(state.range(0)), s = static_cast<int>(state.range(1));
+  constexpr int kSide = 256;
+  const auto ref_px = random_floats(kSide * kSide, 3, 0.f, 255.f);
+  const auto cur_px = random_floats(kSide * kSide, 4, 0.f, 255.f);
+  const ImageView ref(ref_px.data(), kSide, kSide), cur(cur_px.data(), kSide, kSide);
+  const int x0 = (kSide - n) / 2, y0 = x0;
+  const match::Window window{-s, s, -s, s};
+  match::CsmSurface surface;
+  const LoopClock clock;
+  for (auto _ : state) {
+    const auto status = surface.evaluate(ref, cur, x0, y0, n, window, 0.2, 0.0);
+    benchmark::DoNotOptimize(status);
+    benchmark::DoNotOptimize(surface.values().data());
+  }
+  set_counters(state, clock.seconds(), n, 2 * s + 1);
+}
+
+BENCHMARK(BM_CrossCorrelate)->ArgNames({"block", "search"})->ArgsProduct({{16, 32, 64}, {8, 16}});
+BENCHMARK(BM_CsmEvaluate)->ArgNames({"block", "search"})->ArgsProduct({{16, 32, 64}, {8, 16}});
+
+std::string describe_peak() {
+  const Peak& p = peak();
+  char text[256];
+  std::snprintf(text, sizeof text,
+                "%.1f GFLOP/s = 1 core x %.0f MHz x 2 FMA units x %d float lanes (%s assumed) x 2 flops",
+                p.flops() * 1e-9, p.mhz, p.lanes, p.isa);
+  return text;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  benchmark::Initialize(&argc, argv);
+  if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
+  const std::string assumption = describe_peak();
+  std::fprintf(stderr, "FMA peak assumed for peak_frac: %s\n", assumption.c_str());
+  if (peak().mhz <= 0) std::fprintf(stderr, "warning: no \"cpu MHz\" in /proc/cpuinfo: peak_frac is 0\n");
+  benchmark::AddCustomContext("fma_peak", assumption);
+  benchmark::RunSpecifiedBenchmarks();
+  benchmark::Shutdown();
+  return 0;
+}

@@ -1,0 +1,297 @@
+"""Camera calibration and real scale (method.md §1 and §7, the paper's §3.4, eq. 10-11).
+
+Zhang's method through OpenCV: chessboard inner corners found (``findChessboardCorners``, refined
+by ``cornerSubPix``) in several views, intrinsics and lens distortion (radial k1, k2, k3 and
+tangential p1, p2: OpenCV's model) by ``calibrateCamera``. Frames are undistorted with maps
+precomputed once (``initUndistortRectifyMap`` + ``remap``). The scale onto the specimen plane is
+a plane homography from undistorted pixels to millimetres (from one view of the target lying on
+the specimen, from a known mm/px factor, or from a scale bar); positions and displacements are
+converted by mapping reference and current positions through it, never by scaling displacements
+where the mapping is not uniform.
+
+Pixel coordinates follow the project's convention: (x, y) = (column, row), origin at the centre of
+the top-left pixel (OpenCV's convention too).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field as dataclass_field
+
+import numpy as np
+
+__all__ = ["Calibration", "calibrate"]
+
+
+def _cv2():
+    try:
+        import cv2
+    except ImportError as exc:  # pragma: no cover - opencv is a dependency of calibration only
+        raise ImportError("optistrain.calibrate needs OpenCV: pip install opencv-python-headless") from exc
+    return cv2
+
+
+def _gray8(image, name="image") -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] in (3, 4):
+        img = img[..., :3].mean(axis=2)
+    if img.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D greyscale (or H x W x 3) image, got shape {img.shape}")
+    if img.dtype != np.uint8:
+        lo, hi = float(np.min(img)), float(np.max(img))
+        img = np.zeros(img.shape, np.uint8) if hi <= lo else np.rint(255 * (img - lo) / (hi - lo)).astype(np.uint8)
+    return np.ascontiguousarray(img)
+
+
+def _board(board, square) -> tuple[tuple[int, int], float, np.ndarray]:
+    cols, rows = (int(v) for v in board)
+    if cols < 2 or rows < 2 or (cols, rows) != tuple(board):
+        raise ValueError(f"board must be (inner corners per row, per column), two integers >= 2, got {board!r}")
+    square = float(square)
+    if not square > 0:
+        raise ValueError(f"square must be the positive square size in mm, got {square!r}")
+    obj = np.zeros((rows * cols, 3), np.float32)
+    obj[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * square
+    return (cols, rows), square, obj
+
+
+def find_corners(image, board=(9, 6)) -> np.ndarray | None:
+    """Chessboard inner corners (cols*rows, 2) in pixels, refined to sub-pixel, or None if not found.
+
+    Corners are ordered row by row as OpenCV returns them (matching board coordinates
+    ``(i * square, j * square)``, i along a row).
+    """
+    cv2 = _cv2()
+    img = _gray8(image)
+    size = (int(board[0]), int(board[1]))
+    found, corners = cv2.findChessboardCorners(img, size, cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    if not found:
+        return None
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
+    corners = cv2.cornerSubPix(img, corners, (7, 7), (-1, -1), criteria)
+    return corners.reshape(-1, 2).astype(np.float64)
+
+
+@dataclass
+class Calibration:
+    """Camera model and plane scale.
+
+    Attributes
+    ----------
+    camera_matrix : (3, 3) ndarray or None
+        Intrinsics [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], pixels. None when only a scale is known
+        (then images are used as they are).
+    dist_coeffs : (5,) ndarray or None
+        OpenCV distortion (k1, k2, p1, p2, k3).
+    image_size : (width, height) or None
+    rms : float
+        RMS reprojection error of the calibration, pixels (0 without one).
+    per_view_errors : (views,) ndarray
+        RMS reprojection error of each view, pixels.
+    homography : (3, 3) ndarray or None
+        Undistorted pixel -> specimen-plane millimetres (homogeneous). None: no scale set.
+    """
+
+    camera_matrix: np.ndarray | None = None
+    dist_coeffs: np.ndarray | None = None
+    image_size: tuple[int, int] | None = None
+    rms: float = 0.0
+    per_view_errors: np.ndarray = dataclass_field(default_factory=lambda: np.zeros(0))
+    homography: np.ndarray | None = None
+    _maps: tuple | None = dataclass_field(default=None, repr=False, compare=False)
+
+    # ---------------------------------------------------------------- construction
+    @classmethod
+    def from_scale(cls, mm_per_px: float, **kw) -> "Calibration":
+        """A calibration with a known uniform scale only (mm per undistorted pixel)."""
+        cal = cls(**kw)
+        return cal.set_scale(mm_per_px)
+
+    @property
+    def units(self) -> str:
+        """Unit positions convert to: "mm" once a scale is set, else "px"."""
+        return "px" if self.homography is None else "mm"
+
+    # ---------------------------------------------------------------- undistortion
+    def _check_image(self, img: np.ndarray) -> None:
+        if self.image_size is not None and (img.shape[1], img.shape[0]) != tuple(self.image_size):
+            raise ValueError(f"image of shape {img.shape} does not match the calibrated size "
+                             f"(width, height) = {tuple(self.image_size)}")
+
+    def undistort(self, image, interpolation: str = "cubic") -> np.ndarray:
+        """Image with lens distortion removed (same camera matrix, same size), by remapping with maps
+        precomputed on first use. Returns the input unchanged without a camera model; float images
+        stay float (float32), integer images keep their dtype."""
+        if self.camera_matrix is None:
+            return np.asarray(image)
+        cv2 = _cv2()
+        img = np.asarray(image)
+        if img.ndim != 2:
+            raise ValueError(f"image must be 2-D, got shape {img.shape}")
+        self._check_image(img)
+        if self._maps is None:
+            size = tuple(int(v) for v in self.image_size) if self.image_size is not None else (img.shape[1], img.shape[0])
+            self._maps = cv2.initUndistortRectifyMap(self.camera_matrix, self.dist_coeffs, None, self.camera_matrix,
+                                                     size, cv2.CV_32FC1)
+        inter = {"linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC, "lanczos": cv2.INTER_LANCZOS4}[interpolation]
+        src = img.astype(np.float32) if img.dtype not in (np.uint8, np.uint16, np.float32) else img
+        return cv2.remap(src, self._maps[0], self._maps[1], inter, borderMode=cv2.BORDER_REPLICATE)
+
+    def undistort_points(self, points) -> np.ndarray:
+        """Distorted pixel positions (n, 2) -> undistorted pixel positions (same camera matrix)."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        if self.camera_matrix is None:
+            return pts.copy()
+        cv2 = _cv2()
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+        out = cv2.undistortPointsIter(pts.reshape(-1, 1, 2), self.camera_matrix, self.dist_coeffs, None,
+                                      self.camera_matrix, criteria)
+        return out.reshape(-1, 2)
+
+    # ---------------------------------------------------------------- scale
+    def set_scale(self, mm_per_px: float) -> "Calibration":
+        """Uniform scale: undistorted pixel (x, y) -> (x, y) * mm_per_px millimetres."""
+        s = float(mm_per_px)
+        if not (np.isfinite(s) and s > 0):
+            raise ValueError(f"mm_per_px must be a positive number, got {mm_per_px!r}")
+        self.homography = np.diag([s, s, 1.0])
+        return self
+
+    def set_scale_bar(self, p1, p2, distance_mm: float, *, distorted: bool = True) -> "Calibration":
+        """Uniform scale from two image points a known distance apart (a scale bar on the plane).
+
+        p1, p2 are pixel positions in the camera's (distorted, unless ``distorted=False``) image.
+        """
+        pts = np.array([p1, p2], dtype=np.float64).reshape(2, 2)
+        if distorted:
+            pts = self.undistort_points(pts)
+        d = float(np.linalg.norm(pts[1] - pts[0]))
+        if not d > 0:
+            raise ValueError("scale bar end points must differ")
+        return self.set_scale(float(distance_mm) / d)
+
+    def set_plane(self, image, board=(9, 6), square: float = 5.0, *, distorted: bool = True) -> "Calibration":
+        """Plane homography (undistorted px -> mm) from one view of the chessboard lying on the
+        specimen plane; board coordinates (mm) have their origin at the first inner corner."""
+        (cols, rows), square, obj = _board(board, square)
+        img = self.undistort(image) if (distorted and self.camera_matrix is not None) else np.asarray(image)
+        corners = find_corners(img, (cols, rows))
+        if corners is None:
+            raise ValueError(f"no {cols}x{rows} chessboard found in the plane image")
+        cv2 = _cv2()
+        H, _ = cv2.findHomography(corners, obj[:, :2].astype(np.float64), 0)
+        self.homography = H / H[2, 2]
+        return self
+
+    def to_plane(self, points, *, distorted: bool = False) -> np.ndarray:
+        """Pixel positions (n, 2) -> specimen-plane positions (n, 2), mm. ``distorted=True`` undistorts
+        the points first (raw camera pixels); the default takes undistorted pixels (as measured on
+        undistorted frames)."""
+        if self.homography is None:
+            raise ValueError("no scale set: use set_plane, set_scale or set_scale_bar first")
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        if distorted:
+            pts = self.undistort_points(pts)
+        h = np.column_stack([pts, np.ones(len(pts))]) @ self.homography.T
+        return h[:, :2] / h[:, 2:3]
+
+    def to_mm(self, result):
+        """A copy of a displacement result (``points``, ``u`` (n, 2) or (T, n, 2)) in millimetres on
+        the specimen plane: points -> H(points), u -> H(points + u) - H(points), ``units="mm"``.
+        Pixels are taken as undistorted (frames undistorted before matching)."""
+        if getattr(result, "units", "px") == "mm":
+            raise ValueError("result is already in mm")
+        points = np.asarray(result.points, dtype=np.float64)
+        u = np.asarray(result.u, dtype=np.float64)
+        P = self.to_plane(points)
+        U = (self.to_plane((points + u).reshape(-1, 2)).reshape(u.shape) - P)
+        if dataclasses.is_dataclass(result):
+            return dataclasses.replace(result, points=P, u=U, units="mm")
+        raise TypeError(f"to_mm needs a dataclass result (Field or a tracking result), got {type(result).__name__}")
+
+    # ---------------------------------------------------------------- storage
+    def to_dict(self) -> dict:
+        """JSON-serialisable description (lists and numbers)."""
+        arr = lambda a: None if a is None else np.asarray(a, dtype=np.float64).tolist()  # noqa: E731
+        return {"camera_matrix": arr(self.camera_matrix), "dist_coeffs": arr(self.dist_coeffs),
+                "image_size": None if self.image_size is None else [int(v) for v in self.image_size],
+                "rms": float(self.rms), "per_view_errors": arr(self.per_view_errors),
+                "homography": arr(self.homography), "units": self.units}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Calibration":
+        arr = lambda a: None if a is None else np.asarray(a, dtype=np.float64)  # noqa: E731
+        return cls(camera_matrix=arr(d.get("camera_matrix")), dist_coeffs=arr(d.get("dist_coeffs")),
+                   image_size=None if d.get("image_size") is None else tuple(d["image_size"]),
+                   rms=float(d.get("rms", 0.0)), per_view_errors=arr(d.get("per_view_errors") or []),
+                   homography=arr(d.get("homography")))
+
+    def save(self, path) -> None:
+        """Write the calibration as JSON."""
+        with open(path, "w", encoding="utf-8") as fh:
+            json.dump(self.to_dict(), fh, indent=1)
+
+    @classmethod
+    def load(cls, path) -> "Calibration":
+        with open(path, encoding="utf-8") as fh:
+            return cls.from_dict(json.load(fh))
+
+
+def calibrate(images, board=(9, 6), square: float = 5.0, *, min_views: int = 3, flags: int = 0) -> Calibration:
+    """Zhang calibration from several views of a planar chessboard.
+
+    Parameters
+    ----------
+    images : sequence of (H, W) arrays
+        Views of the board (all the same size), greyscale (or colour, averaged).
+    board : (cols, rows)
+        Inner corners per row and per column.
+    square : float
+        Square size, mm.
+    min_views : int
+        Views with the board found needed (>= 3: Zhang's method needs three for the five intrinsics).
+    flags : int
+        ``cv2.calibrateCamera`` flags (e.g. ``cv2.CALIB_FIX_K3``).
+
+    Returns
+    -------
+    Calibration
+        With camera matrix, distortion, RMS and per-view reprojection errors (pixels); no plane scale
+        (use :meth:`Calibration.set_plane` etc.).
+
+    Raises
+    ------
+    ValueError
+        Images of different sizes, or fewer than `min_views` views with the board found (the message
+        lists the views where it was not).
+    """
+    cv2 = _cv2()
+    (cols, rows), square, obj = _board(board, square)
+    images = list(images)
+    if not images:
+        raise ValueError("calibrate needs at least one image")
+    size = None
+    objpoints, imgpoints, missing = [], [], []
+    for k, image in enumerate(images):
+        img = _gray8(image, f"images[{k}]")
+        if size is None:
+            size = (img.shape[1], img.shape[0])
+        elif (img.shape[1], img.shape[0]) != size:
+            raise ValueError(f"images[{k}] has shape {img.shape}, the first image {size[::-1]}")
+        corners = find_corners(img, (cols, rows))
+        if corners is None:
+            missing.append(k)
+            continue
+        objpoints.append(obj)
+        imgpoints.append(corners.astype(np.float32).reshape(-1, 1, 2))
+    if len(imgpoints) < max(3, int(min_views)):
+        raise ValueError(f"a {cols}x{rows} chessboard was found in {len(imgpoints)} of {len(images)} views "
+                         f"(not in views {missing}); at least {max(3, int(min_views))} are needed")
+    rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(objpoints, imgpoints, size, None, None, flags=flags)
+    errors = []
+    for o, p, r, t in zip(objpoints, imgpoints, rvecs, tvecs):
+        proj, _ = cv2.projectPoints(o, r, t, K, dist)
+        errors.append(float(np.sqrt(np.mean(np.sum((proj - p).reshape(-1, 2) ** 2, axis=1)))))
+    return Calibration(camera_matrix=K, dist_coeffs=dist.ravel()[:5].copy() if dist.size >= 5 else dist.ravel(),
+                       image_size=size, rms=float(rms), per_view_errors=np.array(errors))

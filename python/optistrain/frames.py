@@ -1,0 +1,388 @@
+"""Frame sources for long sequences (method.md §6): folders of images, multi-page TIFF files,
+videos and in-memory sequences, read lazily so that memory stays bounded by a few frames.
+
+Every source yields 2-D grey-level frames. Colour frames are converted by one rule:
+
+* a frame whose colour channels are all equal (a grey image stored as colour, e.g. by a video
+  codec) is taken as that channel, exactly, in its own dtype;
+* otherwise grey = 0.299 R + 0.587 G + 0.114 B (ITU-R BT.601 luma, OpenCV's ``COLOR_BGR2GRAY``
+  weights), returned as float32 on the frame's grey-level scale (0-255 for 8-bit, 0-65535 for
+  16-bit). An alpha channel is ignored.
+
+Grey frames keep their dtype (uint8, uint16, float32 or float64).
+"""
+
+from __future__ import annotations
+
+import glob as _glob
+import os
+import re
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+import numpy as np
+
+IMAGE_EXTENSIONS = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg")
+TIFF_EXTENSIONS = (".tif", ".tiff")
+VIDEO_EXTENSIONS = (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg")
+_LUMA_RGB = np.array([0.299, 0.587, 0.114], dtype=np.float32)
+
+
+class FrameError(ValueError):
+    """A frame could not be read, or does not fit the sequence.
+
+    Attributes
+    ----------
+    index : int
+        Index of the frame in the sequence (0-based).
+    name : str
+        Name of the frame (file name, page or video position).
+    """
+
+    def __init__(self, index: int, name: str, reason: str):
+        self.index, self.name, self.reason = int(index), str(name), str(reason)
+        super().__init__(f"frame {self.index} ({self.name}): {self.reason}")
+
+
+def natural_key(text: str) -> list:
+    """Sort key for natural order: ``img2.png`` before ``img10.png``."""
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", text)]
+
+
+def to_grey(img: np.ndarray, channel_order: str = "RGB") -> np.ndarray:
+    """Convert a frame to 2-D grey levels by the module's rule (see the module docstring).
+
+    Parameters
+    ----------
+    img : ndarray
+        (H, W) grey or (H, W, C) colour frame, C = 1, 3 or 4.
+    channel_order : {"RGB", "BGR"}
+        Order of the colour channels (OpenCV decodes to BGR).
+    """
+    img = np.asarray(img)
+    if img.ndim == 2:
+        return img
+    if img.ndim != 3 or img.shape[2] not in (1, 3, 4):
+        raise ValueError(f"expected a (H, W) grey or (H, W, 3|4) colour frame, got shape {img.shape}")
+    if img.shape[2] == 1:
+        return img[:, :, 0]
+    colour = img[:, :, :3]
+    if np.array_equal(colour[:, :, 0], colour[:, :, 1]) and np.array_equal(colour[:, :, 0], colour[:, :, 2]):
+        return np.ascontiguousarray(colour[:, :, 0])
+    weights = _LUMA_RGB if channel_order == "RGB" else _LUMA_RGB[::-1]
+    return np.tensordot(colour.astype(np.float32), weights, axes=([2], [0]))
+
+
+class FrameSource:
+    """A sequence of grey frames, read lazily.
+
+    Iterating yields ``(index, name, timestamp, frame)``: the 0-based index, a name (file name,
+    page, or position), a timestamp in seconds (NaN where the source has none) and the 2-D frame.
+    Every frame is checked against the shape of frame 0; a frame that cannot be read or has another
+    shape raises :class:`FrameError` naming it.
+
+    Attributes
+    ----------
+    description : str
+        What the frames come from (recorded in results files).
+    seekable : bool
+        Whether :meth:`read` gives random access by index.
+    """
+
+    description = "frames"
+    seekable = False
+
+    def __len__(self) -> int:  # pragma: no cover - overridden where known
+        raise TypeError(f"{type(self).__name__} has no known length")
+
+    def length(self) -> int | None:
+        """Number of frames, or None when unknown (an iterator)."""
+        try:
+            return len(self)
+        except TypeError:
+            return None
+
+    def _items(self, start: int) -> Iterator[tuple[str, float, np.ndarray]]:
+        raise NotImplementedError
+
+    def read(self, index: int) -> np.ndarray:
+        """Frame `index` (random access; only where `seekable`)."""
+        raise TypeError(f"{type(self).__name__} has no random access")
+
+    def iter_from(self, start: int = 0) -> Iterator[tuple[int, str, float, np.ndarray]]:
+        """Iterate from frame `start` (earlier frames are skipped: read or decoded, not returned)."""
+        shape = None
+        for index, (name, stamp, frame) in enumerate(self._items(start), start=start):
+            frame = self._check(index, name, frame)
+            if shape is None:
+                shape = self._shape or frame.shape
+                self._shape = shape
+            if frame.shape != shape:
+                raise FrameError(index, name, f"shape {frame.shape} differs from the sequence's {shape}")
+            yield index, name, stamp, frame
+
+    _shape: tuple[int, int] | None = None
+
+    def __iter__(self):
+        return self.iter_from(0)
+
+    @staticmethod
+    def _check(index: int, name: str, frame) -> np.ndarray:
+        if frame is None:
+            raise FrameError(index, name, "could not be read")
+        try:
+            frame = to_grey(frame)
+        except ValueError as err:
+            raise FrameError(index, name, str(err)) from None
+        if frame.size == 0:
+            raise FrameError(index, name, "is empty")
+        if frame.dtype not in (np.uint8, np.uint16, np.float32, np.float64):
+            if frame.dtype.kind in "iub":
+                frame = frame.astype(np.float32)  # e.g. int16/int32 TIFF: exact up to 2**24
+            else:
+                raise FrameError(index, name, f"unsupported dtype {frame.dtype}")
+        return frame
+
+
+def _read_image_file(path: str) -> np.ndarray | None:
+    """One image file as an array (grey or RGB order), or None when it cannot be decoded."""
+    if path.lower().endswith(TIFF_EXTENSIONS):
+        import tifffile
+
+        try:
+            return tifffile.imread(path, key=0)
+        except Exception:  # noqa: BLE001 - any decoding failure is "unreadable"
+            return None
+    import cv2
+
+    img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    if img is not None and img.ndim == 3:
+        img = to_grey(img, "BGR")
+    return img
+
+
+class ImageFolder(FrameSource):
+    """Image files (PNG, TIFF, BMP, JPEG; 8- or 16-bit) in natural sort order.
+
+    Parameters
+    ----------
+    files : list of str
+        The files, in sequence order.
+    description : str
+        Folder or pattern they were found with.
+    """
+
+    seekable = True
+
+    def __init__(self, files: list[str], description: str):
+        if not files:
+            raise ValueError(f"no image files found: {description}")
+        self.files = list(files)
+        self.description = description
+
+    @classmethod
+    def from_folder(cls, folder, pattern: str | None = None) -> ImageFolder:
+        """Files of `folder` matching the glob `pattern` (default: every image extension)."""
+        folder = str(folder)
+        if pattern is None:
+            names = [n for n in os.listdir(folder) if n.lower().endswith(IMAGE_EXTENSIONS)]
+        else:
+            names = [os.path.basename(p) for p in _glob.glob(os.path.join(_glob.escape(folder), pattern))]
+        files = [os.path.join(folder, n) for n in sorted(names, key=natural_key)]
+        return cls([f for f in files if os.path.isfile(f)], os.path.join(folder, pattern or "*"))
+
+    @classmethod
+    def from_glob(cls, pattern: str) -> ImageFolder:
+        """Files matching a glob pattern such as ``"run3/img_*.png"``, natural order."""
+        return cls(sorted((p for p in _glob.glob(pattern) if os.path.isfile(p)), key=natural_key), pattern)
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def name(self, index: int) -> str:
+        return os.path.basename(self.files[index])
+
+    def read(self, index: int) -> np.ndarray:
+        return self._check(index, self.name(index), _read_image_file(self.files[index]))
+
+    def _items(self, start):
+        for index in range(start, len(self.files)):
+            yield self.name(index), float("nan"), _read_image_file(self.files[index])
+
+
+class TiffStack(FrameSource):
+    """The pages of a multi-page TIFF file, one frame per page (read one page at a time; the file
+    is open only while frames are being read)."""
+
+    seekable = True
+
+    def __init__(self, path):
+        import tifffile
+
+        self.path = str(path)
+        self.description = self.path
+        with tifffile.TiffFile(self.path) as tif:
+            self._pages = len(tif.pages)
+
+    def __len__(self) -> int:
+        return self._pages
+
+    def name(self, index: int) -> str:
+        return f"{os.path.basename(self.path)}[page {index}]"
+
+    @staticmethod
+    def _page(tif, index: int):
+        try:
+            return tif.pages[index].asarray()
+        except Exception:  # noqa: BLE001 - a damaged page is "unreadable"
+            return None
+
+    def read(self, index: int) -> np.ndarray:
+        import tifffile
+
+        with tifffile.TiffFile(self.path) as tif:
+            return self._check(index, self.name(index), self._page(tif, index))
+
+    def _items(self, start):
+        import tifffile
+
+        with tifffile.TiffFile(self.path) as tif:
+            for index in range(start, self._pages):
+                yield self.name(index), float("nan"), self._page(tif, index)
+
+
+class Video(FrameSource):
+    """The frames of a video file, decoded in order by OpenCV (FFmpeg backend).
+
+    The container's frame count is taken as the length; a video that ends before it (truncated
+    file) raises :class:`FrameError` for the first missing frame. Timestamps are the decoder's
+    positions in seconds. Reading from frame k decodes (and discards) the k frames before it, as
+    seeking is not frame-exact for every codec.
+    """
+
+    def __init__(self, path):
+        import cv2
+
+        self.path = str(path)
+        self.description = self.path
+        if not os.path.isfile(self.path):
+            raise FileNotFoundError(f"video file not found: {self.path}")
+        cap = cv2.VideoCapture(self.path)
+        if not cap.isOpened():
+            raise ValueError(f"cannot open video {self.path} (no decoder for it in this OpenCV build?)")
+        self._count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        cap.release()
+
+    def __len__(self) -> int:
+        return self._count
+
+    def name(self, index: int) -> str:
+        return f"{os.path.basename(self.path)}#{index}"
+
+    def _items(self, start):
+        import cv2
+
+        cap = cv2.VideoCapture(self.path)
+        try:
+            for index in range(self._count):
+                ok, img = cap.read()
+                if not ok:
+                    raise FrameError(index, self.name(index), f"cannot be decoded: the video ends early "
+                                     f"(truncated?); its header announces {self._count} frames")
+                if index < start:
+                    continue
+                stamp = cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
+                yield self.name(index), stamp, to_grey(img, "BGR")
+        finally:
+            cap.release()
+
+
+class ArraySequence(FrameSource):
+    """An in-memory sequence of 2-D arrays (list, tuple or (T, H, W) array): random access."""
+
+    seekable = True
+    description = "array sequence"
+
+    def __init__(self, frames):
+        self.frames = frames
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def read(self, index: int) -> np.ndarray:
+        return self._check(index, f"frame {index}", np.asarray(self.frames[index]))
+
+    def _items(self, start):
+        for index in range(start, len(self.frames)):
+            yield f"frame {index}", float("nan"), np.asarray(self.frames[index])
+
+
+class IteratorSource(FrameSource):
+    """Frames from a Python iterable (e.g. a generator), read once, in order."""
+
+    description = "iterator"
+
+    def __init__(self, iterable: Iterable, length: int | None = None):
+        self.iterable = iterable
+        self._length = length
+
+    def __len__(self) -> int:
+        if self._length is None:
+            raise TypeError("an iterator has no known length")
+        return self._length
+
+    def _items(self, start):
+        for index, frame in enumerate(self.iterable):
+            if index >= start:
+                yield f"frame {index}", float("nan"), np.asarray(frame)
+
+
+def read_frames(source, pattern: str | None = None) -> FrameSource:
+    """Open a sequence of frames.
+
+    Parameters
+    ----------
+    source : str, Path, sequence, iterable or FrameSource
+        * a folder: its image files (PNG/TIFF/BMP/JPEG, 8/16-bit) in natural sort order, filtered
+          by `pattern` when given (e.g. ``"cam0_*.tif"``);
+        * a glob pattern (contains ``*``, ``?`` or ``[``): the matching files, natural order;
+        * a ``.tif``/``.tiff`` file: its pages (a multi-page stack; one page is one frame);
+        * a video file (``.avi``, ``.mp4``, ...): its frames, decoded by OpenCV;
+        * a list/tuple of 2-D arrays or a (T, H, W) array: random access in memory;
+        * any other iterable of 2-D arrays (a generator): read once, in order;
+        * a :class:`FrameSource`: returned as is.
+    pattern : str, optional
+        Glob pattern inside a folder.
+
+    Returns
+    -------
+    FrameSource
+    """
+    if isinstance(source, FrameSource):
+        return source
+    if isinstance(source, (str, Path)):
+        text = str(source)
+        if os.path.isdir(text):
+            return ImageFolder.from_folder(text, pattern)
+        if pattern is not None:
+            raise ValueError(f"pattern is only used with a folder; {text!r} is not a folder")
+        if any(c in os.path.basename(text) for c in "*?["):
+            return ImageFolder.from_glob(text)
+        if not os.path.exists(text):
+            raise FileNotFoundError(f"no such folder or file: {text}")
+        lower = text.lower()
+        if lower.endswith(TIFF_EXTENSIONS):
+            return TiffStack(text)
+        if lower.endswith(VIDEO_EXTENSIONS):
+            return Video(text)
+        raise ValueError(f"{text}: not a folder, TIFF stack or video (extensions {VIDEO_EXTENSIONS})")
+    if isinstance(source, np.ndarray):
+        if source.ndim not in (3, 4):
+            raise ValueError(f"an array of frames must be (T, H, W) or (T, H, W, C), got shape {source.shape}")
+        return ArraySequence(source)
+    if isinstance(source, (list, tuple)):
+        return ArraySequence(source)
+    if isinstance(source, Iterable):
+        return IteratorSource(source)
+    raise TypeError(f"frames must be a folder, file, pattern, sequence or iterable of arrays, "
+                    f"got {type(source).__name__}")

@@ -1,0 +1,93 @@
+"""Virtual extensometer and strain gauge against the exact strain of synthetic fields."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+import optistrain
+from optistrain import synthetic
+from optistrain.grid import block_grid
+
+
+@dataclass
+class Result:
+    points: np.ndarray
+    u: np.ndarray
+    valid: np.ndarray
+    grid_shape: tuple
+    units: str = "px"
+
+
+def test_exact_affine_gauges():
+    G = np.array([[0.01, 0.002], [-0.001, -0.003]])
+    pts, gs = block_grid((256, 256), 32, 16)
+    r = Result(pts, synthetic.Affine(G, (0.4, 0.1))(pts), np.ones(len(pts), bool), gs)
+    F = np.eye(2) + G
+    for ang in (0.0, 0.5, np.pi / 2):
+        n = np.array([np.cos(ang), np.sin(ang)])
+        want = np.linalg.norm(F @ n) - 1.0  # eq. 16 of a homogeneous field
+        a = np.array([128.0, 128.0]) - 60 * n
+        b = np.array([128.0, 128.0]) + 60 * n
+        assert optistrain.extensometer(r, a, b) == pytest.approx(want, abs=1e-12)
+        assert optistrain.extensometer(r, a, b, line=30) == pytest.approx(want, abs=1e-12)
+        assert optistrain.strain_gauge(r, (128, 128), 120, 30, ang) == pytest.approx(want, abs=1e-12)
+
+
+def test_outside_and_bad_input():
+    pts, gs = block_grid((256, 256), 32, 16)
+    r = Result(pts, np.zeros_like(pts), np.ones(len(pts), bool), gs)
+    with pytest.raises(ValueError, match="outside"):
+        optistrain.extensometer(r, (0.0, 128.0), (128.0, 128.0))
+    with pytest.raises(ValueError, match="outside"):
+        optistrain.strain_gauge(r, (128, 128), 400, 10)
+    with pytest.raises(ValueError, match="differ"):
+        optistrain.extensometer(r, (100, 100), (100, 100))
+    with pytest.raises(ValueError):
+        optistrain.strain_gauge(r, (128, 128), 0, 10)
+    with pytest.raises(ValueError):
+        optistrain.extensometer(r, (np.nan, 1), (100, 100))
+
+
+@pytest.fixture(scope="module")
+def tensile_sequence():
+    strains = [0.0, 0.0025, 0.005, 0.0075, 0.01]
+    size, c = 384, 191.5
+    frames = list(synthetic.sequence((size, size), [synthetic.uniaxial(s, 0.3, center=(c, c)) for s in strains],
+                                     noise=1.0, seed=7))
+    fields = [optistrain.match(frames[0], cur, block=32, step=16, search=8) for cur in frames]
+    r = Result(fields[0].points, np.stack([f.u for f in fields]), np.stack([f.valid for f in fields]),
+               fields[0].grid_shape)
+    return r, np.array(strains), c
+
+
+def test_gauges_on_tensile_sequence(tensile_sequence, tmp_path):
+    r, strains, c = tensile_sequence
+    # 200 px gauge length, knife-edge ends. Measured error: <= 20 µε at these strains except
+    # where the matcher's own sub-pixel bias dominates (see the report); bound 40 µε per frame.
+    x = optistrain.extensometer(r, (c - 100, c), (c + 100, c), window=9)
+    assert x.shape == (5,)
+    assert np.max(np.abs(x - strains)) * 1e6 <= 40
+    gy = optistrain.strain_gauge(r, (c, c), 200, 40, np.pi / 2, window=9)
+    assert np.max(np.abs(gy + 0.3 * strains)) * 1e6 <= 60  # measured 41 µε
+    g = optistrain.Gauges().add_extensometer("E1", (c - 100, c), (c + 100, c), window=9)
+    g.add_strain_gauge("SG1", (c, c), 120, 20, 0.0)
+    out = g.to_csv(tmp_path / "g.csv", r, time=np.arange(5) * 0.5)
+    text = (tmp_path / "g.csv").read_text(encoding="utf-8").splitlines()
+    assert text[0].startswith("# E1") and text[2] == "frame,time (s),E1 (µε),SG1 (µε)"
+    table = np.loadtxt(tmp_path / "g.csv", delimiter=",", skiprows=3)
+    np.testing.assert_allclose(table[:, 2], out["E1"] * 1e6)
+    assert np.max(np.abs(out["SG1"] - strains)) * 1e6 <= 80
+
+
+def test_invalid_frame_flagged(tensile_sequence):
+    r, strains, c = tensile_sequence
+    valid = r.valid.copy()
+    valid[2] = False
+    bad = Result(r.points, r.u, valid, r.grid_shape)
+    with pytest.raises(ValueError, match="frame"):
+        optistrain.extensometer(bad, (c - 100, c), (c + 100, c))
+    x, ok = optistrain.extensometer(bad, (c - 100, c), (c + 100, c), return_valid=True)
+    assert ok.tolist() == [True, True, False, True, True] and x[2] == 0.0

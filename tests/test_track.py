@@ -1,0 +1,180 @@
+"""Lagrangian tracking through sequences (method.md §6) against exact ground truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import optistrain
+from optistrain import Status, synthetic
+
+from conftest import rms, shared_data
+
+SHAPE = (256, 256)
+CENTRE = ((SHAPE[1] - 1) / 2, (SHAPE[0] - 1) / 2)
+
+
+def tensile_fields(frames: int):
+    """Strain ramp to 2 % (Poisson 0.3) about the image centre plus a rigid drift of 20 px."""
+    for k in range(frames):
+        a = k / (frames - 1)
+        yield synthetic.uniaxial(0.02 * a, 0.3, center=CENTRE, translation=(12.0 * a, 16.0 * a))
+
+
+@pytest.fixture(scope="module")
+def tensile():
+    # The bench runs 200 frames; here 50 frames with the same total strain (2 %) and drift (20 px),
+    # i.e. 4x the per-frame motion (0.4 px/frame, 0.04 % strain/frame).
+    fields = list(tensile_fields(50))
+    return list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=3)), fields
+
+
+def final_rms(t, fields) -> float:
+    err = t.u[-1] - synthetic.truth(fields[-1], t.points)
+    return rms(err[t.valid[-1]])
+
+
+def test_tensile_auto_accuracy(tensile):
+    frames, fields = tensile
+    t = optistrain.track(frames, block=32, step=16, search=4, update="auto", progress=False)
+    assert t.u.shape == (50, len(t.points), 2) and t.score.shape == t.status.shape == (50, len(t.points))
+    assert np.all(t.u[0] == 0) and t.base[0] == 0 and t.complete
+    assert final_rms(t, fields) <= 0.05
+    # most points stay valid; the ones whose material leaves the image are flagged, not dropped
+    assert t.valid[-1].mean() > 0.8
+    assert np.isfinite(t.u).all()
+
+
+def test_policies_base_indices(tensile):
+    frames, fields = tensile
+    frames = frames[:12]
+    first = optistrain.track(frames, update="first", progress=False)
+    assert np.all(first.base == 0) and not first.updated.any()
+    chain = optistrain.track(frames, update="previous", progress=False)
+    assert list(chain.base) == [0] + list(range(11))
+    every = optistrain.track(frames, update=4, progress=False)
+    assert list(every.base) == [0, 0, 0, 0, 0, 4, 4, 4, 4, 8, 8, 8]
+    disp = optistrain.track(frames, update="displacement", max_displacement=1.5, progress=False)
+    moved = disp.updated.nonzero()[0]
+    assert len(moved) >= 2
+    for t in moved:  # each update happened when some point had moved >= 1.5 px since the base
+        b = disp.base[t]
+        assert np.linalg.norm(disp.u[t] - disp.u[b], axis=1)[disp.valid[t]].max() >= 1.5
+    mm = optistrain.track(frames, update="displacement", max_displacement=0.015, scale=0.01, progress=False)
+    assert np.array_equal(mm.base, disp.base) and mm.scale == 0.01
+    for t in (first, every, disp):
+        assert final_rms(t, fields[:12]) < 0.05
+    # chaining adds the sub-pixel bias of every frame-to-frame match (method.md §6)
+    assert final_rms(first, fields[:12]) < final_rms(chain, fields[:12]) < 0.2
+
+
+def test_long_translation_small_search():
+    """0.3 px/frame for 60 frames (18 px) with a ±4 px search: points follow the material."""
+    fields = [synthetic.Translation(0.3 * k, -0.15 * k) for k in range(60)]
+    frames = synthetic.sequence(SHAPE, fields, noise=1.0, seed=5)  # a generator: read once
+    t = optistrain.track(frames, block=32, step=16, search=4, update="auto", progress=False)
+    assert len(t) == 60
+    err = t.u - np.stack([synthetic.truth(f, t.points) for f in fields])
+    assert rms(err[-1][t.valid[-1]]) <= 0.03
+    # blocks that left the image on the right are flagged `outside` and follow their neighbours
+    lost = ~t.valid[-1]
+    assert lost.any() and np.all(t.status[-1][lost] != Status.ok)
+    assert rms(err[-1][lost]) < 0.1  # not frozen: their estimate moved with the material
+
+
+def test_lost_points_recover():
+    """A patch of frames 10-12 is blanked: its points are flagged, predicted, then recovered."""
+    fields = [synthetic.uniaxial(0.0004 * k, 0.3, center=CENTRE, translation=(0.35 * k, 0.2 * k))
+              for k in range(25)]
+    frames = list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=9))
+    for k in (10, 11, 12):
+        frames[k] = frames[k].copy()
+        frames[k][100:160, 100:160] = 120
+    truth = np.stack([synthetic.truth(f, optistrain.grid.block_grid(SHAPE, 32, 16)[0]) for f in fields])
+    # "auto" keeps frame 0 as base; with every=5 the blank frame 10 becomes a base, so the blanked
+    # points stay lost (no texture in their base blocks) until the next update at frame 15
+    # (a point lost when its base is updated keeps the error of its prediction at that moment)
+    for update, back, bound in (("auto", 13, 0.06), (5, 16, 0.3)):
+        t = optistrain.track(frames, block=32, step=16, search=4, update=update, progress=False)
+        hit = np.all(np.abs(t.points + truth[11] - 130) < 14, axis=1)  # blocks inside the blank patch
+        assert hit.any()
+        assert not t.valid[11][hit].any()
+        assert np.abs(t.u[11][hit] - truth[11][hit]).max() < 0.3    # predicted from the neighbours
+        assert t.valid[back:, hit].all()                             # recovered
+        assert rms((t.u[-1] - truth[-1])[hit]) < bound
+        assert rms((t.u[-1] - truth[-1])[t.valid[-1]]) < bound
+
+
+def test_threads_callback_and_stop(tensile):
+    frames, _ = tensile
+    frames = frames[:6]
+    a = optistrain.track(frames, threads=1, progress=False)
+    seen = []
+    b = optistrain.track(frames, threads=2, progress=False, callback=lambda i, f: seen.append((i, f.u.copy())))
+    assert np.array_equal(a.u, b.u) and np.array_equal(a.status, b.status)
+    assert [i for i, _ in seen] == list(range(6))
+    assert np.array_equal(seen[3][1], b.u[3])
+    c = optistrain.track(frames, progress=False, callback=lambda i, f: i < 2)
+    assert len(c) == 3 and not c.complete
+    assert np.array_equal(c.u, a.u[:3])
+
+
+def test_bad_arguments(tensile):
+    frames = tensile[0][:3]
+    with pytest.raises(ValueError, match="update"):
+        optistrain.track(frames, update="sometimes", progress=False)
+    with pytest.raises(ValueError, match="max_displacement"):
+        optistrain.track(frames, update="displacement", progress=False)
+    with pytest.raises(ValueError, match="single frame"):
+        optistrain.track(frames[:1], progress=False)
+    with pytest.raises(optistrain.FrameError, match="frame 2"):
+        optistrain.track([frames[0], frames[1], frames[2][:200]], progress=False)
+
+
+def _translation_series(folder, pattern):
+    t = optistrain.track(folder, pattern=pattern, block=32, step=16, search=4, progress=False)
+    k = np.arange(len(t))
+    err = t.u - np.stack([0.05 * k, -0.05 * k], axis=1)[:, None, :]
+    return t, [rms(err[i][t.valid[i]]) for i in range(len(t))]
+
+
+def test_dic_challenge_sample1():
+    t, errors = _translation_series(shared_data("dicc1_sample01"), "trxy_s2_*.tif")
+    assert len(t) == 21 and t.names[0] == "trxy_s2_00.tif" and t.names[-1] == "trxy_s2_20.tif"
+    assert max(errors) <= 0.02 and t.valid[-1].all()
+
+
+def test_dic_challenge_sample2():
+    t, errors = _translation_series(shared_data("dicc1_sample02"), "trs2_b8_*.tif")
+    assert len(t) == 21 and max(errors) <= 0.2   # dark, low contrast: CSM ~0.6
+    assert t.valid[-1].mean() > 0.8
+
+
+def test_dic_challenge_sample15_eulerian_truth():
+    folder = shared_data("dicc1_sample15")
+    table = np.genfromtxt(folder / "CommandedDisplacementLineCut.csv", delimiter=",", names=True)
+    files = [str(folder / n) for n in ("Reference.tif", "P200_K50_N2.tif", "P200_K400_N2.tif")]
+    t = optistrain.track(optistrain.frames.ImageFolder(files, "sample 15"), block=32, step=32, search=12,
+                         update="first", progress=False)
+    rows = np.arange(len(table))
+    for frame, column in ((1, "k50"), (2, "k400")):
+        # the table is indexed by the deformed row: solve v = cmd(Y + v) at reference row Y
+        y = t.points[:, 1]
+        v = np.zeros_like(y)
+        for _ in range(50):
+            v = np.interp(y + v, rows, table[column])
+        ok = t.valid[frame]
+        assert ok.mean() > 0.6
+        assert np.median(np.abs(t.u[frame][ok, 1] - v[ok])) < 0.03
+        assert rms(np.column_stack([t.u[frame][ok, 0], 0 * v[ok]])) < 0.03
+
+
+def test_calibration_scale_and_record(tensile):
+    from optistrain.calibration import Calibration
+
+    frames = tensile[0][:8]
+    cal = Calibration.from_scale(0.01)   # 0.01 mm/px, no lens model: frames are used as they are
+    a = optistrain.track(frames, update="displacement", max_displacement=0.015, calibration=cal, progress=False)
+    b = optistrain.track(frames, update="displacement", max_displacement=1.5, progress=False)
+    assert np.array_equal(a.base, b.base) and np.array_equal(a.u, b.u)
+    assert a.scale == pytest.approx(0.01) and a.settings["calibration"]["units"] == "mm"
