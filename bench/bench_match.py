@@ -37,7 +37,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-
 import optistrain
 from optistrain import synthetic
 from optistrain.grid import block_grid
@@ -113,7 +112,7 @@ def csm_matchtemplate(ref, cur, threads):
     points, _ = block_grid(ref.shape, BLOCK, STEP)
     u = np.empty_like(points)
     for i, (x, y) in enumerate(points):
-        x0, y0 = int(round(x - (BLOCK - 1) / 2)), int(round(y - (BLOCK - 1) / 2))
+        x0, y0 = round(x - (BLOCK - 1) / 2), round(y - (BLOCK - 1) / 2)
         csm, dx0, dy0 = _block_csm(ref, cur, x0, y0)
         px, py = _block_peak(csm)
         u[i] = dx0 + px, dy0 + py
@@ -185,7 +184,7 @@ def methods():
         ("Farneback", farneback),
     ]
     try:
-        import openpiv.pyprocess as pyprocess
+        from openpiv import pyprocess
     except ImportError:
         print("note: openpiv is not installed (pip install openpiv): OpenPIV row skipped")
     else:

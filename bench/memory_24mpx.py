@@ -100,7 +100,7 @@ def child(folder: Path, strategy: str, block: int, step: int, search: int, threa
 def render(folder: Path, shape) -> None:
     """Render the pair in a child process (keeps this one small), save it to `folder`."""
     cmd = [sys.executable, str(Path(__file__).resolve()), "--render", str(folder), "--shape", *map(str, shape)]
-    print(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.strip(), flush=True)
+    print(subprocess.run(cmd, check=True, stdout=subprocess.PIPE, text=True).stdout.strip(), flush=True)
 
 
 def render_here(folder: Path, shape) -> None:
@@ -118,7 +118,7 @@ def measure(folder: Path, strategy: str, args) -> dict:
            "--block", str(args.block), "--step", str(args.step), "--search", str(args.search)]
     if args.threads:
         cmd += ["--threads", str(args.threads)]
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    out = subprocess.run(cmd, check=True, stdout=subprocess.PIPE, text=True).stdout  # stderr: shown
     return json.loads(out.strip().splitlines()[-1])
 
 

@@ -23,7 +23,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-
 import optistrain
 from optistrain import synthetic
 

@@ -10,6 +10,8 @@ add_library(optistrain_core STATIC
   src/filter/smooth.cpp
   src/strain/gradient.cpp
   src/strain/measures.cpp
+  src/refine/bspline.cpp
+  src/refine/icgn.cpp
 )
 target_include_directories(optistrain_core PUBLIC include PRIVATE src)
 target_include_directories(optistrain_core SYSTEM PRIVATE ${CERES_INCLUDE_DIR})
@@ -24,7 +26,7 @@ if(OPTISTRAIN_BUILD_PYTHON)
   find_package(Python 3.10 REQUIRED COMPONENTS Interpreter Development.Module)
   find_package(pybind11 CONFIG REQUIRED)
   pybind11_add_module(_core MODULE bindings/module.cpp bindings/bind_match.cpp bindings/bind_filter.cpp
-    bindings/bind_strain.cpp)
+    bindings/bind_strain.cpp bindings/bind_refine.cpp)
   target_link_libraries(_core PRIVATE optistrain_core)
   install(TARGETS _core LIBRARY DESTINATION optistrain)
 endif()

@@ -10,7 +10,7 @@ dev=0
 [[ "${1:-}" == "--dev" ]] && dev=1
 
 packages=(g++ cmake ninja-build libeigen3-dev libceres-dev)
-(( dev )) && packages+=(libgtest-dev libbenchmark-dev)
+(( dev )) && packages+=(libgtest-dev libbenchmark-dev chromium)  # chromium: the report's browser test
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -16,59 +16,47 @@ BOARD, SQUARE = (9, 6), 5.0
 
 
 def render(rvec, tvec, dist=DIST):
-    """Anti-aliased chessboard seen through the camera: every pixel is undistorted exactly
-    (cv2.undistortPointsIter to 1e-12), cast onto the board plane, and the checker value is a
-    linear ramp over the pixel footprint across each edge."""
-    ys, xs = np.mgrid[0:H, 0:W].astype(np.float64)
-    pix = np.column_stack([xs.ravel(), ys.ravel()]).reshape(-1, 1, 2)
-    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
-    nrm = cv2.undistortPointsIter(pix, K, dist, None, None, crit).reshape(-1, 2)
-    R, _ = cv2.Rodrigues(rvec)
-    Hb = np.column_stack([R[:, 0], R[:, 1], np.ravel(tvec)])  # board (X, Y, 1) -> normalised ray
-    b = np.column_stack([nrm, np.ones(len(nrm))]) @ np.linalg.inv(Hb).T
-    X = (b[:, 0] / b[:, 2]).reshape(H, W) / SQUARE + 1.0  # board squares; inner corner (0, 0) at 1
-    Y = (b[:, 1] / b[:, 2]).reshape(H, W) / SQUARE + 1.0
-    def ramp(t):  # ±1 square wave of period 2 with linear edges over one pixel's footprint
-        fx, fy = np.gradient(t)
-        w = np.hypot(fx, fy) + 1e-12
-        d = (np.mod(t + 0.5, 2.0) - 1.0)  # distance-like coordinate in (-1, 1]
-        dist_edge = 0.5 - np.abs(np.abs(d) - 0.5)
-        s = np.sign(0.5 - np.abs(d))
-        return s * np.clip(dist_edge / w, 0, 1)
-    inside = (X > 0) & (X < BOARD[0] + 1) & (Y > 0) & (Y < BOARD[1] + 1)
-    val = 0.5 + 0.5 * ramp(X) * ramp(Y)
-    img = np.where(inside, 30 + 190 * val, 128.0)
-    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    """A chessboard seen through the test camera, with exact geometry (the project's generator)."""
+    return optistrain.synthetic.chessboard_view(K, dist, rvec, tvec, (H, W), BOARD, SQUARE)
 
 
 POSES = [((0.1, -0.2, 0.05), (-20, -12, 110)), ((-0.3, 0.1, -0.1), (-25, -15, 120)),
          ((0.25, 0.3, 0.2), (-18, -14, 105)), ((-0.1, -0.35, 0.0), (-10, -10, 115)),
          ((0.35, -0.05, -0.2), (-28, -8, 125)), ((0.0, 0.4, 0.1), (-22, -18, 100)),
          ((-0.25, -0.25, 0.3), (-8, -20, 118)), ((0.15, 0.15, -0.3), (-30, -5, 112))]
+# Eight more, spread at random (fixed seed): 16 views pin the principal point and distortion down.
+_rng = np.random.default_rng(1)
+POSES += [(tuple(np.r_[_rng.uniform(-0.4, 0.4, 2), _rng.uniform(-0.3, 0.3)]),
+           (_rng.uniform(-35, -5), _rng.uniform(-22, -2), _rng.uniform(95, 125))) for _ in range(8)]
 
 
 @pytest.fixture(scope="module")
 def cal():
     imgs = [render(np.array(r, float), np.array(t, float)) for r, t in POSES]
-    return optistrain.calibrate(imgs, board=BOARD, square=SQUARE)
+    return optistrain.calibrate(imgs, board=BOARD, square=SQUARE, flags=cv2.CALIB_FIX_K3)  # true k3 = 0
 
 
 def test_intrinsics(cal):
     fx, fy = cal.camera_matrix[0, 0], cal.camera_matrix[1, 1]
     assert abs(fx / K[0, 0] - 1) < 0.005 and abs(fy / K[1, 1] - 1) < 0.005
-    assert cal.rms < 0.2 and len(cal.per_view_errors) == len(POSES)
+    assert len(cal.per_view_errors) == len(POSES)
+    assert cal.rms < 0.1  # exact renderings: measured 0.03 px
 
 
 def test_undistortion_residual(cal):
-    img = render(np.array((0.2, -0.3, 0.1)), np.array((-24.0, -16.0, 95.0)))
-    obj = np.mgrid[0:BOARD[0], 0:BOARD[1]].T.reshape(-1, 2) * SQUARE
-    def residual(image):
-        c = optistrain.calibration.find_corners(image, BOARD)
-        Hm, _ = cv2.findHomography(obj, c, 0)
-        p = cv2.perspectiveTransform(obj.reshape(-1, 1, 2).astype(np.float64), Hm).reshape(-1, 2)
-        return np.sqrt(np.mean(np.sum((p - c) ** 2, axis=1)))
-    assert residual(img) > 0.5  # distortion is visible: a planar board is not a homography
-    assert residual(cal.undistort(img)) < 0.1
+    # Where the views cover the image, undistorting with the recovered model must give the ideal
+    # pinhole image up to a projective transform (which the plane homography absorbs when the
+    # scale is set): the rest is the undistortion error, in pixels.
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(150, 650, 500), rng.uniform(100, 500, 500)])
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+    ideal = cv2.undistortPoints(pts.reshape(-1, 1, 2), K, DIST, criteria=crit).reshape(-1, 2) * K[[0, 1], [0, 1]]
+    undone = cal.undistort_points(pts)
+    undone = (undone - cal.camera_matrix[:2, 2]) / np.diag(cal.camera_matrix)[:2] * K[[0, 1], [0, 1]]
+    projective, _ = cv2.findHomography(undone, ideal, 0)
+    mapped = cv2.perspectiveTransform(undone.reshape(-1, 1, 2), projective).reshape(-1, 2)
+    residual = np.linalg.norm(mapped - ideal, axis=1)
+    assert np.sqrt(np.mean(residual ** 2)) < 0.1 and residual.max() < 0.1  # measured 0.0025 / 0.012 px
 
 
 def test_plane_distance_and_storage(cal, tmp_path):
@@ -90,3 +78,33 @@ def test_scale_bar_and_errors():
     np.testing.assert_allclose(c.to_plane([[50, 50]]), [[12.5, 12.5]])
     with pytest.raises(ValueError, match="found in 0"):
         optistrain.calibrate([np.zeros((100, 100), np.uint8)] * 3)
+
+
+def distort(image: np.ndarray, camera: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """What a camera with this lens records of an ideal (undistorted) image: each recorded pixel
+    p_d shows the ideal image at undistort(p_d)."""
+    import cv2
+
+    h, w = image.shape
+    grid = np.stack(np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)), -1)
+    ideal = cv2.undistortPoints(grid.reshape(-1, 1, 2), camera, dist, P=camera).reshape(h, w, 2)
+    return cv2.remap(image.astype(np.float32), ideal[..., 0].astype(np.float32), ideal[..., 1].astype(np.float32),
+                     cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+
+
+def test_match_with_calibration_undistorts_first():
+    field = optistrain.synthetic.Translation(3.3, -2.1)
+    ref, cur = optistrain.synthetic.pair((320, 320), field=field, noise=0.5, seed=4, bits=None)
+    camera = np.array([[400.0, 0, 159.5], [0, 400.0, 159.5], [0, 0, 1]])
+    dist = np.array([-0.25, 0.05, 0, 0, 0])
+    cal = optistrain.Calibration(camera_matrix=camera, dist_coeffs=dist, image_size=(320, 320))
+    recorded = distort(ref, camera, dist), distort(cur, camera, dist)
+    options = dict(block=32, step=16, search=8, roi=None)
+    raw = optistrain.match(*recorded, **options)
+    fixed = optistrain.match(*recorded, calibration=cal, **options)
+    inner = (np.abs(fixed.points - 159.5) < 110).all(axis=1)  # away from the replicated border
+    err_fixed = fixed.u[inner & fixed.valid] - [3.3, -2.1]
+    err_raw = raw.u[inner & raw.valid] - [3.3, -2.1]
+    assert np.sqrt(np.mean(np.sum(err_fixed ** 2, axis=1))) < 0.03
+    assert np.sqrt(np.mean(np.sum(err_raw ** 2, axis=1))) > 0.1  # the lens really matters here
+    assert fixed.settings["calibration"]["camera_matrix"][0][0] == 400.0

@@ -30,5 +30,6 @@ inline ImageView view_of(const carray<float>& img, const char* name) {
 void register_match(py::module_& m);
 void register_filter(py::module_& m);
 void register_strain(py::module_& m);
+void register_refine(py::module_& m);
 
 }  // namespace optistrain::bindings

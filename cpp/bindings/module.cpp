@@ -19,9 +19,11 @@ PYBIND11_MODULE(_core, m) {
       .value("fit_failed", Status::fit_failed)
       .value("replaced", Status::replaced)
       .value("outside", Status::outside)
-      .value("low_score", Status::low_score);
+      .value("low_score", Status::low_score)
+      .value("refine_failed", Status::refine_failed);
 
   bindings::register_match(m);
   bindings::register_filter(m);
   bindings::register_strain(m);
+  bindings::register_refine(m);
 }

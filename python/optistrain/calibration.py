@@ -145,8 +145,8 @@ class Calibration:
             return pts.copy()
         cv2 = _cv2()
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-        out = cv2.undistortPointsIter(pts.reshape(-1, 1, 2), self.camera_matrix, self.dist_coeffs, None,
-                                      self.camera_matrix, criteria)
+        out = cv2.undistortPoints(pts.reshape(-1, 1, 2), self.camera_matrix, self.dist_coeffs, None,
+                                  self.camera_matrix, criteria=criteria)
         return out.reshape(-1, 2)
 
     # ---------------------------------------------------------------- scale

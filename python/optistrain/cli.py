@@ -1,7 +1,9 @@
-"""Command line: ``optistrain demo`` and ``optistrain match``.
+"""Command line: ``optistrain demo | run | report | export | calibrate | match`` (also
+``python -m optistrain``).
 
-User errors (missing files, bad options) print one line and exit with status 2; ``--verbose``
-shows the traceback.
+The flags of ``run`` come from the option table :data:`optistrain.config.OPTIONS` (the same names
+as the TOML configuration keys). User errors (missing files, bad options, invalid configuration)
+print one line and exit with status 2; ``--verbose`` shows the traceback.
 """
 
 from __future__ import annotations
@@ -32,10 +34,14 @@ def read_grey(path: str) -> np.ndarray:
     return img
 
 
+# ---------------------------------------------------------------------------------------------
+# Commands
+# ---------------------------------------------------------------------------------------------
+
 def cmd_demo(args) -> int:
     from .demo import run_demo
 
-    run_demo(out=args.out, size=args.size)
+    run_demo(out=args.out, frames=args.frames, progress=not args.quiet)
     return 0
 
 
@@ -43,10 +49,7 @@ def cmd_match(args) -> int:
     from .matching import match
 
     ref, cur = read_grey(args.ref), read_grey(args.cur)
-    try:
-        f = match(ref, cur, block=args.block, step=args.step, search=args.search, strategy=args.strategy)
-    except (ValueError, TypeError) as exc:
-        raise UserError(str(exc)) from exc
+    f = match(ref, cur, block=args.block, step=args.step, search=args.search, strategy=args.strategy)
     header = "x_px,y_px,ux_px,uy_px,score,status"
     table = np.column_stack([f.points, f.u, f.score, f.status])
     if args.out:
@@ -57,15 +60,228 @@ def cmd_match(args) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="optistrain", description=__doc__.splitlines()[0])
-    parser.add_argument("--verbose", action="store_true", help="show tracebacks on errors")
-    sub = parser.add_subparsers(dest="command", required=True)
+def _board(text: str) -> tuple[int, int]:
+    try:
+        cols, rows = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"board must be COLSxROWS inner corners, e.g. 9x6, got {text!r}") from None
+    if cols < 2 or rows < 2:
+        raise argparse.ArgumentTypeError(f"board needs at least 2x2 inner corners, got {text!r}")
+    return cols, rows
 
-    demo = sub.add_parser("demo", help="match a synthetic pair with a known field and report the error")
-    demo.add_argument("--out", help="folder for the rendered images and the measured field")
-    demo.add_argument("--size", type=int, default=1024, help="image side in pixels (default 1024)")
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def cmd_calibrate(args) -> int:
+    from .calibration import calibrate
+
+    files = []
+    for item in args.images:
+        p = Path(item)
+        if p.is_dir():
+            files += sorted(str(f) for f in p.iterdir() if f.suffix.lower() in (".png", ".tif", ".tiff", ".bmp",
+                                                                             ".jpg", ".jpeg"))
+        else:
+            files.append(item)
+    if not files:
+        raise UserError("no calibration images given")
+    images = [read_grey(f) for f in files]
+    cal = calibrate(images, board=args.board, square=args.square)
+    if args.plane:
+        cal.set_plane(read_grey(args.plane), args.board, args.square)
+    elif args.scale:
+        cal.set_scale(args.scale)
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        raise UserError(f"{out} exists; pass --overwrite to replace it")
+    cal.save(out)
+    fx, fy = cal.camera_matrix[0, 0], cal.camera_matrix[1, 1]
+    print(f"{len(cal.per_view_errors)} views, RMS reprojection error {cal.rms:.3f} px "
+          f"(worst view {cal.per_view_errors.max():.3f} px); fx = {fx:.1f}, fy = {fy:.1f} px; "
+          f"distortion {np.round(cal.dist_coeffs, 5).tolist()}; units {cal.units}")
+    print(f"calibration written to {out}")
+    return 0
+
+
+def _config_from_args(args) -> dict:
+    from .config import OPTIONS, ConfigError, read_config, resolve
+
+    given = {o.key: getattr(args, o.key) for o in OPTIONS if getattr(args, o.key, None) is not None}
+    if args.gauge:
+        given["gauges"] = [_parse_gauge(text) for text in args.gauge]
+    if args.config:
+        cfg = read_config(args.config)
+        if given:
+            merged = dict(cfg)
+            merged.update(given)
+            cfg = resolve(merged)
+        return cfg
+    if "images" not in given:
+        raise ConfigError("give a configuration file (optistrain run CONFIG.toml) or --images")
+    return resolve(given)
+
+
+def _parse_gauge(text: str) -> dict:
+    """``--gauge "name=E1 type=extensometer a=10,20 b=60,20"`` -> a gauges table."""
+    from .config import GAUGE_KEY, ConfigError
+
+    out = {}
+    for item in text.replace(";", " ").split():
+        if "=" not in item:
+            raise ConfigError(f"--gauge: expected key=value items ({', '.join(GAUGE_KEY)}), got {item!r}")
+        key, value = item.split("=", 1)
+        opt = GAUGE_KEY.get(key)
+        if opt is None:
+            out[key] = value  # reported as unknown by the validation
+        elif opt.kind == "point":
+            try:
+                out[key] = [float(v) for v in value.split(",")]
+            except ValueError:
+                raise ConfigError(f"--gauge {key} must be two numbers x,y, got {value!r}") from None
+        elif opt.kind in ("float", "int"):
+            try:
+                out[key] = int(value) if opt.kind == "int" else float(value)
+            except ValueError:
+                raise ConfigError(f"--gauge {key} must be {opt.allowed()}, got {value!r}") from None
+        else:
+            out[key] = value
+    return out
+
+
+def cmd_run(args) -> int:
+    from .config import load_run, run
+
+    cfg = _config_from_args(args)
+    tr = run(cfg, resume=args.resume, overwrite=args.overwrite, progress=not args.quiet)
+    print(f"{len(tr)} frames tracked ({tr.grid_shape[0]}x{tr.grid_shape[1]} grid, "
+          f"{int(tr.valid[-1].sum())}/{int(tr.active.sum())} points valid in the last frame); "
+          f"results written to {cfg['out']}")
+    if cfg["gauges"]:
+        data = load_run(cfg["out"])
+        last = ", ".join(f"{k} {v[-1] * 1e6:.0f}" for k, v in data.gauges.items())
+        print(f"gauges in the last frame (µε): {last}")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from .config import load_run
+    from .report import write_report
+
+    data = load_run(args.results)
+    out = Path(args.out) if args.out else Path(args.results).with_suffix("").parent / (
+        Path(args.results).stem + "_report")
+    page = write_report(data, out, frame=args.frame, animate=args.animate)
+    print(f"report written to {page}")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from .config import load_run
+    from .export import export_csv, export_vtk
+
+    data = load_run(args.results)
+    out = Path(args.out) if args.out else Path(args.results).parent / (Path(args.results).stem + f"_{args.format}")
+    files = export_csv(data, out) if args.format == "csv" else export_vtk(data, out)
+    print(f"{len(files)} files written to {out}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# Parser
+# ---------------------------------------------------------------------------------------------
+
+def _flag_type(opt):
+    kind = opt.kind
+    if kind == "int":
+        return int
+    if kind == "float":
+        return float
+    return str
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    """One flag per configuration key of :data:`optistrain.config.OPTIONS`."""
+    from .config import GAUGE_KEYS, OPTIONS
+
+    group = p.add_argument_group("run options (the same keys as in the TOML configuration)")
+    for o in OPTIONS:
+        flag = "--" + o.key.replace("_", "-")
+        default = "" if o.default in (None, []) else f" (default {o.default})"
+        allowed = o.allowed()
+        if o.kind == "gauges":
+            keys = ", ".join(g.key for g in GAUGE_KEYS)
+            p.add_argument("--gauge", action="append", metavar="'name=E1 type=extensometer a=X,Y b=X,Y'",
+                           help=f"a virtual gauge, as key=value items ({keys}); repeat for more")
+            continue
+        if o.kind == "roi":
+            group.add_argument(flag, dest=o.key, type=_roi_arg, metavar="X0,Y0,X1,Y1|MASK",
+                               help=f"{o.help}: {allowed}")
+            continue
+        group.add_argument(flag, dest=o.key, type=_flag_type(o), metavar=o.kind.upper(),
+                           help=f"{o.help}; {allowed}{default}")
+
+
+def _roi_arg(text: str):
+    parts = text.split(",")
+    if len(parts) == 4:
+        try:
+            return [float(v) for v in parts]
+        except ValueError:
+            pass
+    return text
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="optistrain", description="Displacement and strain fields of strength "
+                                     "tests from camera images, by block matching.")
+    parser.add_argument("--verbose", action="store_true", help="show tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    demo = sub.add_parser("demo", help="render a synthetic tensile test and run the whole pipeline on it")
+    demo.add_argument("--out", help="folder for everything the demo writes (default ./optistrain-demo)")
+    demo.add_argument("--frames", type=int, default=32, help="frames of the test (default 32)")
+    demo.add_argument("--quiet", action="store_true", help="no progress bars")
     demo.set_defaults(run=cmd_demo)
+
+    cal = sub.add_parser("calibrate", help="camera calibration (Zhang) from chessboard images, as JSON")
+    cal.add_argument("images", nargs="+", help="chessboard image files (or folders of them)")
+    cal.add_argument("--board", type=_board, default=(9, 6), help="inner corners per row x per column (default 9x6)")
+    cal.add_argument("--square", type=_positive, default=5.0, help="square size, mm (default 5)")
+    cal.add_argument("--plane", help="a view of the board lying on the specimen plane: sets the mm scale")
+    cal.add_argument("--scale", type=_positive, help="known mm per pixel instead of --plane")
+    cal.add_argument("--out", default="cal.json", help="calibration file to write (default cal.json)")
+    cal.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    cal.set_defaults(run=cmd_calibrate)
+
+    run = sub.add_parser("run", help="track a sequence into a results file (from a TOML configuration or flags)")
+    run.add_argument("config", nargs="?", help="TOML configuration file, or a results file to repeat its run")
+    _add_run_options(run)
+    run.add_argument("--resume", action="store_true", help="continue the run stored in the results file")
+    run.add_argument("--overwrite", action="store_true", help="replace an existing results file")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(run=cmd_run)
+
+    rep = sub.add_parser("report", help="figures and an HTML page from a results file")
+    rep.add_argument("results", help="results file (.h5) written by optistrain run")
+    rep.add_argument("--out", help="report folder (default RESULTS_report beside the results file)")
+    rep.add_argument("--frame", type=int, help="frame shown in the maps (default the last)")
+    rep.add_argument("--animate", choices=("none", "gif", "mp4"), default="gif",
+                     help="animation of the von Mises strain map over the sequence (default gif)")
+    rep.set_defaults(run=cmd_report)
+
+    exp = sub.add_parser("export", help="export a results file as CSV tables or VTK files (ParaView)")
+    exp.add_argument("results", help="results file (.h5) written by optistrain run")
+    exp.add_argument("--format", choices=("csv", "vtk"), required=True, help="csv tables or vtk (one .vtu per frame)")
+    exp.add_argument("--out", help="output folder (default RESULTS_csv or RESULTS_vtk)")
+    exp.set_defaults(run=cmd_export)
 
     m = sub.add_parser("match", help="displacement field between two images, as CSV")
     m.add_argument("ref", help="reference image file")
@@ -80,15 +296,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from .frames import FrameError
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.run(args)
-    except UserError as exc:
+    except (UserError, FrameError, ValueError, TypeError, FileNotFoundError, FileExistsError, PermissionError,
+            IsADirectoryError, OSError) as exc:
         if args.verbose:
             raise
         print(f"optistrain: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("optistrain: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -32,6 +32,15 @@ class Field:
         The settings the field was measured with.
     units : str
         Unit of `points` and `u` ("px").
+    gradient : (n, 2, 2) float64 or None
+        Displacement gradient ``[[dux/dx, dux/dy], [duy/dx, duy/dy]]`` (dimensionless, with respect
+        to reference coordinates) from the IC-GN shape function at each point; ``None`` without
+        refinement. Zero where the point was not refined (see `status`).
+    iterations : (n,) int32 or None
+        IC-GN iterations per point (0 where not refined); ``None`` without refinement.
+    zncc : (n,) float64 or None
+        Zero-normalised cross-correlation of the refined subset (0 where not refined); ``None``
+        without refinement.
     """
 
     points: np.ndarray
@@ -41,6 +50,9 @@ class Field:
     grid_shape: tuple[int, int]
     settings: dict = dataclass_field(default_factory=dict)
     units: str = "px"
+    gradient: np.ndarray | None = None
+    iterations: np.ndarray | None = None
+    zncc: np.ndarray | None = None
 
     @property
     def valid(self) -> np.ndarray:

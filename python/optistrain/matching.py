@@ -19,6 +19,10 @@ SUBPIXEL = {
 }
 OUTLIERS = ("rms", "median", None)
 STRATEGIES = ("full", "propagate")
+REFINE = (None, "icgn")
+SHAPES = {"affine": _core.RefineShape.affine, "quadratic": _core.RefineShape.quadratic}
+# CSM statuses from which IC-GN starts: a converged fit, or a failed one (its 3-point estimate).
+_REFINABLE = (int(_core.Status.ok), int(_core.Status.fit_failed))
 
 
 def _positive_int(name: str, value, minimum: int = 1) -> int:
@@ -66,13 +70,81 @@ def _settings(ref, block, search, k, subpixel, fit_window, shift_iterations, min
     return s
 
 
+def refine_settings(block: int, shape: str = "affine", tolerance: float = 1e-3, max_iterations: int = 20,
+                    min_std: float = 0.0, min_zncc: float = 0.5, max_shift: float = 1.0,
+                    threads: int | None = None) -> _core.RefineSettings:
+    """Validated settings of the IC-GN refinement (see :func:`match` for their meaning)."""
+    if shape not in SHAPES:
+        raise ValueError(f"shape must be one of {sorted(SHAPES)}, got {shape!r}")
+    s = _core.RefineSettings()
+    s.block = _positive_int("block", block, 3)
+    s.shape = SHAPES[shape]
+    s.tolerance = _finite("refine_tolerance", tolerance, 0.0)
+    s.max_iterations = _positive_int("max_iterations", max_iterations)
+    s.min_std = _finite("min_std", min_std, 0.0)
+    s.min_zncc = _finite("min_zncc", min_zncc)
+    s.max_shift = _finite("max_shift", max_shift, 0.0)
+    s.threads = _threads(threads)
+    return s
+
+
+def refine_icgn(ref: np.ndarray, cur, centres: np.ndarray, u: np.ndarray, status: np.ndarray,
+                settings: _core.RefineSettings, gradient: np.ndarray | None = None):
+    """IC-GN refinement of CSM matches, in place on `u` and `status`.
+
+    Parameters
+    ----------
+    ref : (H, W) float32
+        Reference image.
+    cur : (H, W) float32 or _core.BSplineImage
+        Current image, or its B-spline coefficients when already prepared.
+    centres : (n, 2) float64
+        Subset centres (x, y) in `ref`, pixels.
+    u : (n, 2) float64
+        Seed displacements, pixels; overwritten with the refined ones where refinement converged.
+    status : (n,) uint8
+        CSM statuses; points with ``ok`` or ``fit_failed`` are refined and end ``ok`` (converged)
+        or ``refine_failed`` (their CSM estimate is kept).
+    settings : _core.RefineSettings
+    gradient : (n, 2, 2) float64, optional
+        Seed displacement gradients (e.g. the previous frame's); default zero.
+
+    Returns
+    -------
+    gradient : (n, 2, 2) float64
+        Displacement gradient ``[[dux/dx, dux/dy], [duy/dx, duy/dy]]`` (zero where not refined;
+        the seed where refinement failed).
+    iterations : (n,) int32
+    zncc : (n,) float64
+    params : (n, 12) float64
+        Shape parameters (u, v, ux, uy, vx, vy, uxx, uxy, uyy, vxx, vxy, vyy), px and 1/px.
+    """
+    spline = cur if isinstance(cur, _core.BSplineImage) else _core.BSplineImage(cur, settings.threads)
+    seeds = np.zeros((len(centres), 12))
+    seeds[:, :2] = u
+    if gradient is not None:
+        seeds[:, 2:6] = np.asarray(gradient, dtype=np.float64).reshape(-1, 4)
+    active = np.isin(status, _REFINABLE).astype(np.uint8)
+    params, iterations, zncc, outcome = _core.refine_points(ref, spline, np.ascontiguousarray(centres, np.float64),
+                                                            seeds, active, settings)
+    done = outcome == int(_core.RefineOutcome.converged)
+    u[done] = params[done, :2]
+    status[done] = int(_core.Status.ok)
+    status[(active == 1) & ~done] = int(_core.Status.refine_failed)
+    grad = params[:, 2:6].reshape(-1, 2, 2).copy()
+    grad[active == 0] = 0.0
+    return grad, iterations, zncc, params
+
+
 def match(ref, cur, block: int | None = None, step: int | None = None, search: int = 16, *,
           k: float = 0.2, subpixel: str = "gaussian", fit_window: int = 3, shift_iterations: int = 2, strategy: str = "full",
           roi=None, normalize: bool = True, search_centres=None, outliers: str | None = "rms", outlier_factor: float = 0.5,
           outlier_floor: float = 1.0, median_threshold: float = 2.0, median_eps: float = 0.1,
           smooth: float = 0.5, min_std: float | None = None, min_score: float = 0.5,
           seeds: int = 9, local_search: int = 2, collapse: float = 0.75,
-          threads: int | None = None) -> Field:
+          refine: str | None = None, shape: str = "affine", refine_tolerance: float = 1e-3,
+          max_iterations: int = 20, min_zncc: float = 0.5,
+          threads: int | None = None, calibration=None) -> Field:
     """Measure the displacement field between two images by block matching.
 
     Blocks of ``block`` x ``block`` pixels on a grid of spacing ``step`` in `ref` are searched for in
@@ -133,19 +205,51 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
         Peaks with CSM below this are ``low_score``.
     seeds, local_search, collapse
         Settings of ``strategy="propagate"``.
+    refine : {None, "icgn"}
+        ``None``: the paper's method (CSM + Gaussian fit). ``"icgn"``: each point's CSM estimate
+        (status ``ok`` or ``fit_failed``) seeds an inverse-compositional Gauss-Newton refinement on
+        the zero-normalised SSD (insensitive to brightness gain and offset) with a shape function,
+        the current image sampled by cubic B-spline interpolation. Converged points become ``ok``;
+        points whose refinement diverges, leaves the image or loses texture keep their CSM estimate
+        and are flagged ``refine_failed``. The image-shift refinement (``shift_iterations``) is not
+        used then. Outlier replacement and smoothing apply afterwards as usual; use
+        ``outliers=None, smooth=0`` for raw pointwise values.
+    shape : {"affine", "quadratic"}
+        IC-GN shape function: first order (6 parameters) or second order (12).
+    refine_tolerance : float
+        Convergence threshold on the norm of the parameter update, pixels (displacement change plus
+        gradient change times the half subset size).
+    max_iterations : int
+        IC-GN iteration cap; a point not converged by then is ``refine_failed``.
+    min_zncc : float
+        Refined subsets whose ZNCC ends below this are ``refine_failed``.
     threads : int, optional
         OpenMP threads (default: all). Results do not depend on it.
+
+    calibration : optistrain.Calibration, optional
+        Both images are undistorted with it before matching (method.md §1 step 3). Points and
+        displacements stay in pixels of the undistorted image; ``calibration.to_mm(field)`` maps
+        them onto the specimen plane. Its description is stored in ``settings["calibration"]``.
 
     Returns
     -------
     Field
-        Points, displacements (pixels), CSM scores and status codes.
+        Points, displacements (pixels), CSM scores and status codes; with ``refine="icgn"`` also
+        the displacement gradient (n, 2, 2), IC-GN iterations and ZNCC per point.
     """
     ref, cur = as_pair(ref, cur)
+    if calibration is not None:
+        ref, cur = as_pair(calibration.undistort(ref), calibration.undistort(cur))
     block = default_block(ref.shape) if block is None else _positive_int("block", block, 3)
     step = max(1, block // 2) if step is None else _positive_int("step", step)
     settings = _settings(ref, block, search, k, subpixel, fit_window, shift_iterations, min_std, min_score,
                          threads)
+    if refine not in REFINE:
+        raise ValueError(f"refine must be one of {REFINE}, got {refine!r}")
+    if refine is not None:
+        rsettings = refine_settings(block, shape, refine_tolerance, max_iterations, settings.min_std, min_zncc,
+                                    threads=threads)
+        settings.shift_iterations = 0  # IC-GN supersedes the image-shift refinement
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
     if outliers not in OUTLIERS:
@@ -176,6 +280,11 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
         prop.collapse = _finite("collapse", collapse, 0.0)
         u, score, status, _ = _core.match_propagate(ref, cur, centres, *grid_shape, active, settings, prop)
 
+    extra = {}
+    if refine is not None:
+        grad, iterations, zncc, _ = refine_icgn(ref, cur, centres, u, status, rsettings)
+        extra = dict(gradient=grad, iterations=iterations, zncc=zncc)
+
     if outliers is not None:
         replace_outliers_arrays(u, status, grid_shape, outliers, factor=outlier_factor, floor=outlier_floor,
                                 threshold=median_threshold, eps=median_eps)
@@ -183,8 +292,12 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
 
     record = dict(block=block, step=step, search=int(search), k=float(k), subpixel=subpixel,
                   fit_window=int(fit_window), shift_iterations=int(shift_iterations), normalize=bool(normalize), strategy=strategy, outliers=outliers, smooth=smooth,
-                  min_std=settings.min_std, min_score=float(min_score), roi=roi is not None)
-    return Field(points=centres, u=u, score=score, status=status, grid_shape=grid_shape, settings=record)
+                  min_std=settings.min_std, min_score=float(min_score), roi=roi is not None, refine=refine,
+                  calibration=None if calibration is None else calibration.to_dict())
+    if refine is not None:
+        record.update(shape=shape, refine_tolerance=rsettings.tolerance, max_iterations=rsettings.max_iterations,
+                      min_zncc=rsettings.min_zncc)
+    return Field(points=centres, u=u, score=score, status=status, grid_shape=grid_shape, settings=record, **extra)
 
 
 def similarity_map(ref, cur, point, block: int = 32, search: int = 8, *, k: float = 0.2) -> np.ndarray:

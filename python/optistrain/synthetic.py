@@ -992,3 +992,69 @@ def _as_points(X) -> np.ndarray:
 def _readonly(array: np.ndarray) -> np.ndarray:
     array.setflags(write=False)
     return array
+
+
+# --------------------------------------------------------------------------- calibration targets
+
+
+def chessboard_view(camera_matrix, dist_coeffs, rvec, tvec, shape, board=(9, 6), square: float = 5.0, *,
+                    dark: float = 30.0, bright: float = 220.0, background: float = 128.0,
+                    border: float | None = None) -> np.ndarray:
+    """A chessboard seen through a camera with lens distortion, with exact geometry.
+
+    Every pixel centre is undistorted exactly (``cv2.undistortPoints``, iterated to 1e-12) and
+    cast onto the board plane; each square edge is a linear ramp over the pixel's footprint on
+    the board (anti-aliasing), so corner positions carry no rendering bias.
+
+    Parameters
+    ----------
+    camera_matrix : (3, 3) array_like
+        Intrinsics [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], pixels.
+    dist_coeffs : array_like
+        OpenCV distortion coefficients (k1, k2, p1, p2[, k3]).
+    rvec, tvec : (3,) array_like
+        Board pose (Rodrigues rotation, translation in mm): board point (X, Y, 0) mm -> camera.
+    shape : (rows, cols)
+        Image shape, pixels.
+    board : (columns, rows)
+        Inner corners; inner corner (i, j) is at (i * square, j * square) mm on the board.
+    square : float
+        Square side, mm.
+    border : float, optional
+        Grey level of a white frame one square wide around the board (as printed targets have);
+        None for no frame.
+
+    Returns
+    -------
+    (rows, cols) uint8
+    """
+    import cv2
+
+    h, w = (int(v) for v in shape)
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    pix = np.column_stack([xs.ravel(), ys.ravel()]).reshape(-1, 1, 2)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+    normalised = cv2.undistortPoints(pix, np.asarray(camera_matrix, np.float64), np.asarray(dist_coeffs, np.float64),
+                                     None, None, criteria=crit).reshape(-1, 2)
+    rotation, _ = cv2.Rodrigues(np.asarray(rvec, np.float64))
+    to_ray = np.column_stack([rotation[:, 0], rotation[:, 1], np.ravel(np.asarray(tvec, np.float64))])
+    b = np.column_stack([normalised, np.ones(len(normalised))]) @ np.linalg.inv(to_ray).T
+    # Board coordinates in squares, with the first inner corner at (1, 1): edges at integers.
+    X = (b[:, 0] / b[:, 2]).reshape(h, w) / square + 1.0
+    Y = (b[:, 1] / b[:, 2]).reshape(h, w) / square + 1.0
+
+    def square_wave(t):
+        """+-1 with period 2 squares, edges at integer t, linear over one pixel's footprint."""
+        gy, gx = np.gradient(t)
+        footprint = np.hypot(gx, gy) + 1e-12  # squares per pixel
+        d = np.mod(t + 0.5, 2.0) - 1.0  # edges at |d| = 0.5
+        return np.sign(0.5 - np.abs(d)) * np.clip(np.abs(np.abs(d) - 0.5) / footprint, 0.0, 1.0)
+
+    inside = (X > 0) & (X < board[0] + 1) & (Y > 0) & (Y < board[1] + 1)
+    value = 0.5 + 0.5 * square_wave(X) * square_wave(Y)
+    outside = np.full((h, w), float(background))
+    if border is not None:
+        frame = (X > -1) & (X < board[0] + 2) & (Y > -1) & (Y < board[1] + 2)
+        outside = np.where(frame, float(border), outside)
+    img = np.where(inside, dark + (bright - dark) * value, outside)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)

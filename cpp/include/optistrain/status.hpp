@@ -14,6 +14,7 @@ enum class Status : std::uint8_t {
   replaced = 4,      // anomalous vector replaced by its neighbours' value (post-processing)
   outside = 5,       // block leaves the image, or its centre is outside the region of interest
   low_score = 6,     // peak CSM below the acceptance threshold (no reliable match)
+  refine_failed = 7, // IC-GN refinement diverged, left the image or lost texture; the CSM estimate was kept
 };
 
 inline bool is_valid(Status s) { return s == Status::ok || s == Status::replaced; }

@@ -1,0 +1,62 @@
+// Cubic B-spline interpolation of an image (Unser, "Splines: a perfect fit for signal and image
+// processing", IEEE Signal Processing Magazine 1999; Unser, Aldroubi & Eden 1993): the samples are
+// turned once into B-spline coefficients by the separable recursive prefilter (pole sqrt(3) - 2,
+// mirror boundaries), after which the interpolant is sampled with a 4x4 kernel. The interpolant
+// passes through every pixel value and is C2, which keeps IC-GN free of the position-dependent
+// bias of bilinear or Keys interpolation. Coordinates as in method.md: x = column, y = row,
+// origin at the centre of the top-left pixel.
+#pragma once
+
+#include <cmath>
+#include <vector>
+
+#include "optistrain/image_view.hpp"
+
+namespace optistrain::refine {
+
+// Weights of the four B-spline nodes floor(x) - 1 .. floor(x) + 2 at fraction t = x - floor(x).
+inline void bspline_weights(double t, double w[4]) {
+  const double s = 1.0 - t, t2 = t * t, s2 = s * s;
+  w[0] = s2 * s / 6.0;
+  w[1] = 2.0 / 3.0 - t2 + 0.5 * t2 * t;
+  w[2] = 2.0 / 3.0 - s2 + 0.5 * s2 * s;
+  w[3] = t2 * t / 6.0;
+}
+
+// Derivatives of the four weights with respect to x.
+inline void bspline_derivative_weights(double t, double d[4]) {
+  const double s = 1.0 - t;
+  d[0] = -0.5 * s * s;
+  d[1] = -2.0 * t + 1.5 * t * t;
+  d[2] = 2.0 * s - 1.5 * s * s;
+  d[3] = 0.5 * t * t;
+}
+
+// Whole-image cubic B-spline coefficients (float32: one extra image of memory), computed once
+// per image by prepare(); sampling is then read-only and safe from many threads.
+class BSplineImage {
+ public:
+  BSplineImage() = default;
+  // Prefilters `image` (rows, then columns, in double on one line at a time). threads <= 0:
+  // OpenMP default.
+  void prepare(const ImageView& image, int threads = 0);
+
+  int width() const { return width_; }
+  int height() const { return height_; }
+  const float* coefficients() const { return c_.data(); }
+
+  // True when the 4x4 kernel at (x, y) lies inside the image: 1 <= x < width - 2, same for y.
+  bool inside(double x, double y) const {
+    return x >= 1.0 && y >= 1.0 && x < width_ - 2.0 && y < height_ - 2.0;
+  }
+  // Interpolated value at (x, y); requires inside(x, y).
+  double value(double x, double y) const;
+  // Value and gradient (d/dx, d/dy) at (x, y); requires inside(x, y).
+  void value_gradient(double x, double y, double* v, double* gx, double* gy) const;
+
+ private:
+  int width_ = 0, height_ = 0;
+  std::vector<float> c_;
+};
+
+}  // namespace optistrain::refine

@@ -1,0 +1,113 @@
+// Cubic B-spline prefilter and sampling (Unser 1999; the recursive filter and its mirror-boundary
+// initialisation follow Unser, Aldroubi & Eden, IEEE Trans. Signal Processing 41, 1993).
+#include "optistrain/refine/bspline.hpp"
+
+#include <omp.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstddef>
+
+namespace optistrain::refine {
+
+namespace {
+
+constexpr double kPole = -0.26794919243112270;  // sqrt(3) - 2
+constexpr double kGain = 6.0;                    // (1 - z)(1 - 1/z)
+
+// In-place prefilter of one line of n samples (mirror boundaries, "whole-sample symmetric").
+void prefilter_line(double* c, int n) {
+  if (n < 2) return;
+  const double z = kPole;
+  for (int k = 0; k < n; ++k) c[k] *= kGain;
+  // Causal initialisation: truncated sum, |z|^horizon < 1e-12.
+  const int horizon = std::min(n, 22);
+  double zn = z, sum = c[0];
+  if (horizon < n) {
+    for (int k = 1; k < horizon; ++k, zn *= z) sum += zn * c[k];
+  } else {  // short line: exact mirror-symmetric sum
+    const double iz = 1.0 / z;
+    double z2n = std::pow(z, n - 1);
+    sum = c[0] + z2n * c[n - 1];
+    z2n *= z2n * iz;
+    for (int k = 1; k < n - 1; ++k) {
+      sum += (zn + z2n) * c[k];
+      zn *= z;
+      z2n *= iz;
+    }
+    sum /= 1.0 - zn * zn;
+  }
+  c[0] = sum;
+  for (int k = 1; k < n; ++k) c[k] += z * c[k - 1];
+  c[n - 1] = (z / (z * z - 1.0)) * (z * c[n - 2] + c[n - 1]);
+  for (int k = n - 2; k >= 0; --k) c[k] = z * (c[k + 1] - c[k]);
+}
+
+}  // namespace
+
+void BSplineImage::prepare(const ImageView& image, int threads) {
+  width_ = image.width;
+  height_ = image.height;
+  c_.assign(static_cast<std::size_t>(width_) * height_, 0.0f);
+  const int nt = threads > 0 ? threads : omp_get_max_threads();
+  const std::ptrdiff_t w = width_;
+#pragma omp parallel num_threads(nt)
+  {
+    std::vector<double> line(static_cast<std::size_t>(std::max(width_, height_)));
+#pragma omp for schedule(static)
+    for (int y = 0; y < height_; ++y) {
+      const float* src = image.row(y);
+      for (int x = 0; x < width_; ++x) line[x] = src[x];
+      prefilter_line(line.data(), width_);
+      float* dst = c_.data() + y * w;
+      for (int x = 0; x < width_; ++x) dst[x] = static_cast<float>(line[x]);
+    }
+    // Columns in strips of 8 so that each pass reads contiguous memory.
+    constexpr int kStrip = 8;
+    std::vector<double> strip(static_cast<std::size_t>(height_) * kStrip);
+#pragma omp for schedule(static)
+    for (int x0 = 0; x0 < width_; x0 += kStrip) {
+      const int m = std::min(kStrip, width_ - x0);
+      for (int y = 0; y < height_; ++y)
+        for (int j = 0; j < m; ++j) strip[static_cast<std::size_t>(j) * height_ + y] = c_[y * w + x0 + j];
+      for (int j = 0; j < m; ++j) prefilter_line(strip.data() + static_cast<std::size_t>(j) * height_, height_);
+      for (int y = 0; y < height_; ++y)
+        for (int j = 0; j < m; ++j)
+          c_[y * w + x0 + j] = static_cast<float>(strip[static_cast<std::size_t>(j) * height_ + y]);
+    }
+  }
+}
+
+double BSplineImage::value(double x, double y) const {
+  const double fx = std::floor(x), fy = std::floor(y);
+  double wx[4], wy[4];
+  bspline_weights(x - fx, wx);
+  bspline_weights(y - fy, wy);
+  const float* p = c_.data() + (static_cast<std::ptrdiff_t>(fy) - 1) * width_ + static_cast<std::ptrdiff_t>(fx) - 1;
+  double v = 0.0;
+  for (int i = 0; i < 4; ++i, p += width_) {
+    v += wy[i] * (wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3]);
+  }
+  return v;
+}
+
+void BSplineImage::value_gradient(double x, double y, double* v, double* gx, double* gy) const {
+  const double fx = std::floor(x), fy = std::floor(y);
+  double wx[4], wy[4], dx[4], dy[4];
+  bspline_weights(x - fx, wx);
+  bspline_weights(y - fy, wy);
+  bspline_derivative_weights(x - fx, dx);
+  bspline_derivative_weights(y - fy, dy);
+  const float* p = c_.data() + (static_cast<std::ptrdiff_t>(fy) - 1) * width_ + static_cast<std::ptrdiff_t>(fx) - 1;
+  double sv = 0.0, sx = 0.0, sy = 0.0;
+  for (int i = 0; i < 4; ++i, p += width_) {
+    const double r = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
+    const double rd = dx[0] * p[0] + dx[1] * p[1] + dx[2] * p[2] + dx[3] * p[3];
+    sv += wy[i] * r;
+    sy += dy[i] * r;
+    sx += wy[i] * rd;
+  }
+  *v = sv, *gx = sx, *gy = sy;
+}
+
+}  // namespace optistrain::refine

@@ -1,0 +1,315 @@
+// Inverse-compositional Gauss-Newton subset refinement (Pan, Li & Tong, Exp. Mech. 2013), ZNSSD
+// criterion, first- or second-order shape function; second-order inverse composition through the
+// 6x6 lifted warp matrix of Gao et al. (Opt. Lasers Eng. 2015).
+//
+// For a subset of n pixels with local coordinates (dx, dy) about its centre, reference values f,
+// f~ = f - mean(f), |f~| = sqrt(sum f~^2), and the current image g sampled at W(dx, dy; p):
+//   C(p) = sum (f~ / |f~| - g~ / |g~|)^2,
+//   dp   = -H^-1 sum J^T (f~ - |f~| / |g~| g~),  J = grad f . dW/dp at p = 0,  H = sum J^T J,
+//   W(p) <- W(p) o W(dp)^-1.
+// J and H depend on the reference only, so they are built once per point; each iteration costs one
+// pass over the subset, which accumulates sum g, sum g^2, sum f~ g and sum J g (since sum f~ = 0,
+// sum J g~ = sum J g - mean(g) sum J), so the residual itself is never stored.
+#include "optistrain/refine/icgn.hpp"
+
+#include <omp.h>
+
+#include <Eigen/Dense>
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+namespace optistrain::refine {
+
+namespace {
+
+using Mat6 = Eigen::Matrix<double, 6, 6>;
+
+// Warp coefficients: x' = cx + a . phi, y' = cy + b . phi with phi = (1, dx, dy, dx^2, dx dy, dy^2).
+struct Warp {
+  double a[6], b[6];
+};
+
+Warp warp_from_params(const double* p) {  // p in the public layout (see kParams)
+  return Warp{{p[0], 1.0 + p[2], p[3], 0.5 * p[6], p[7], 0.5 * p[8]},
+              {p[1], p[4], 1.0 + p[5], 0.5 * p[9], p[10], 0.5 * p[11]}};
+}
+
+void params_from_warp(const Warp& w, double* p) {
+  p[0] = w.a[0], p[1] = w.b[0];
+  p[2] = w.a[1] - 1.0, p[3] = w.a[2], p[4] = w.b[1], p[5] = w.b[2] - 1.0;
+  p[6] = 2.0 * w.a[3], p[7] = w.a[4], p[8] = 2.0 * w.a[5];
+  p[9] = 2.0 * w.b[3], p[10] = w.b[4], p[11] = 2.0 * w.b[5];
+}
+
+// Lifted matrix acting on (dx^2, dx dy, dy^2, dx, dy, 1) (Gao et al. 2015): exact for affine warps,
+// third- and fourth-order terms dropped for quadratic ones.
+Mat6 lifted(const Warp& w) {
+  const double *a = w.a, *b = w.b;  // a[0] + a[1] dx + a[2] dy + a[3] dx^2 + a[4] dx dy + a[5] dy^2
+  Mat6 m;
+  m << a[1] * a[1] + 2 * a[0] * a[3], 2 * a[1] * a[2] + 2 * a[0] * a[4], a[2] * a[2] + 2 * a[0] * a[5],
+      2 * a[0] * a[1], 2 * a[0] * a[2], a[0] * a[0],
+      a[1] * b[1] + a[0] * b[3] + b[0] * a[3], a[1] * b[2] + a[2] * b[1] + a[0] * b[4] + b[0] * a[4],
+      a[2] * b[2] + a[0] * b[5] + b[0] * a[5], a[0] * b[1] + b[0] * a[1], a[0] * b[2] + b[0] * a[2], a[0] * b[0],
+      b[1] * b[1] + 2 * b[0] * b[3], 2 * b[1] * b[2] + 2 * b[0] * b[4], b[2] * b[2] + 2 * b[0] * b[5],
+      2 * b[0] * b[1], 2 * b[0] * b[2], b[0] * b[0],
+      a[3], a[4], a[5], a[1], a[2], a[0],
+      b[3], b[4], b[5], b[1], b[2], b[0],
+      0, 0, 0, 0, 0, 1;
+  return m;
+}
+
+Warp from_lifted(const Mat6& m) {
+  return Warp{{m(3, 5), m(3, 3), m(3, 4), m(3, 0), m(3, 1), m(3, 2)},
+              {m(4, 5), m(4, 3), m(4, 4), m(4, 0), m(4, 1), m(4, 2)}};
+}
+
+// Per-thread scratch, sized once for the largest subset: nothing is allocated inside the loop.
+template <int P>
+struct Scratch {
+  std::vector<double> ft;  // n: f~
+  std::vector<double> J;   // n x P: steepest-descent images
+  explicit Scratch(int n) : ft(n), J(static_cast<std::size_t>(n) * P) {}
+};
+
+// Subset geometry: N x N pixels with top-left (x0, y0); local coordinates dx = x0 + j - cx.
+struct Subset {
+  int N, x0, y0;
+  double cx, cy, dx0, dy0;
+};
+
+// Builds f~ (returns sum f~^2), J, the lower triangle of H and the sums of J and J f~ over the subset.
+template <int P>
+inline __attribute__((always_inline)) double prepare_impl(const ImageView& ref, const Subset& q, double* ft,
+                                                          double* J, double* H, double* sJ, double* sJf) {
+  constexpr int half = P / 2;
+  const int N = q.N, n = N * N;
+  double sum_f = 0.0;
+  for (int i = 0; i < N; ++i) {
+    const float* r = ref.row(q.y0 + i) + q.x0;
+    for (int j = 0; j < N; ++j) sum_f += r[j];
+  }
+  const double fm = sum_f / n;
+  double ff = 0.0;
+  for (int m = 0; m < P * P; ++m) H[m] = 0.0;
+  for (int m = 0; m < P; ++m) sJ[m] = sJf[m] = 0.0;
+  for (int i = 0, k = 0; i < N; ++i) {
+    const int y = q.y0 + i;
+    const float* r = ref.row(y);
+    const float *rm1 = ref.row(y - 1), *rm2 = ref.row(y - 2), *rp1 = ref.row(y + 1), *rp2 = ref.row(y + 2);
+    const double dy = q.dy0 + i;
+    for (int j = 0; j < N; ++j, ++k) {
+      const int x = q.x0 + j;
+      const double f = r[x] - fm;
+      ft[k] = f;
+      ff += f * f;
+      const double gx = (r[x - 2] - 8.0 * r[x - 1] + 8.0 * r[x + 1] - r[x + 2]) * (1.0 / 12.0);
+      const double gy = (rm2[x] - 8.0 * rm1[x] + 8.0 * rp1[x] - rp2[x]) * (1.0 / 12.0);
+      const double dx = q.dx0 + j;
+      const double phi[6] = {1.0, dx, dy, 0.5 * dx * dx, dx * dy, 0.5 * dy * dy};
+      double* Jk = J + static_cast<std::size_t>(k) * P;
+      for (int m = 0; m < half; ++m) Jk[m] = gx * phi[m], Jk[half + m] = gy * phi[m];
+      for (int a = 0; a < P; ++a) {
+        sJ[a] += Jk[a];
+        sJf[a] += Jk[a] * f;
+        for (int b = 0; b <= a; ++b) H[a * P + b] += Jk[a] * Jk[b];
+      }
+    }
+  }
+  return ff;
+}
+
+// One pass over the warped subset: sums[0..2] = sum g, sum g^2, sum f~ g; sums[3..] = sum J g.
+// Returns false when a sample's 4x4 B-spline kernel leaves the current image.
+template <int P>
+inline __attribute__((always_inline)) bool sample_impl(const BSplineImage& cur, const Subset& q, const Warp& w,
+                                                       const double* ft, const double* J, double* sums) {
+  const int N = q.N;
+  const float* c = cur.coefficients();
+  const std::ptrdiff_t cw = cur.width();
+  if (P == 6) {  // affine: the warped subset is a parallelogram, inside iff its corners are
+    const double e = N - 1;
+    for (int corner = 0; corner < 4; ++corner) {
+      const double dx = q.dx0 + (corner & 1) * e, dy = q.dy0 + (corner >> 1) * e;
+      if (!cur.inside(q.cx + w.a[0] + w.a[1] * dx + w.a[2] * dy, q.cy + w.b[0] + w.b[1] * dx + w.b[2] * dy))
+        return false;
+    }
+  }
+  double sg = 0.0, sgg = 0.0, sfg = 0.0, sJg[P] = {};
+  int outside = 0;
+  for (int i = 0, k = 0; i < N; ++i) {
+    const double dy = q.dy0 + i;
+    const double xr = q.cx + w.a[0] + w.a[2] * dy, yr = q.cy + w.b[0] + w.b[2] * dy;
+    const int k0 = k;
+    k += N;
+    // The sums' order is fixed by the build, never by the thread count.
+#pragma omp simd reduction(+ : sg, sgg, sfg, sJg[:P]) reduction(| : outside)
+    for (int j = 0; j < N; ++j) {
+      const int kk = k0 + j;
+      const double dx = q.dx0 + j;
+      double xw = xr + w.a[1] * dx, yw = yr + w.b[1] * dx;
+      if (P == 12) {
+        const double xx = dx * dx, xy = dx * dy, yy = dy * dy;
+        xw += w.a[3] * xx + w.a[4] * xy + w.a[5] * yy;
+        yw += w.b[3] * xx + w.b[4] * xy + w.b[5] * yy;
+        const bool in = cur.inside(xw, yw);
+        outside |= !in;
+        xw = in ? xw : 1.0, yw = in ? yw : 1.0;  // a safe read; the pass is discarded anyway
+      }
+      const int ix = static_cast<int>(xw), iy = static_cast<int>(yw);  // floor: both are >= 1 here
+      double wx[4], wy[4];
+      bspline_weights(xw - ix, wx);
+      bspline_weights(yw - iy, wy);
+      const float* p = c + (iy - 1) * cw + (ix - 1);
+      const double r0 = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
+      p += cw;
+      const double r1 = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
+      p += cw;
+      const double r2 = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
+      p += cw;
+      const double r3 = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
+      const double g = wy[0] * r0 + wy[1] * r1 + wy[2] * r2 + wy[3] * r3;
+      sg += g;
+      sgg += g * g;
+      sfg += ft[kk] * g;
+      const double* Jk = J + static_cast<std::size_t>(kk) * P;
+      for (int m = 0; m < P; ++m) sJg[m] += Jk[m] * g;
+    }
+  }
+  if (outside) return false;
+  sums[0] = sg, sums[1] = sgg, sums[2] = sfg;
+  for (int m = 0; m < P; ++m) sums[3 + m] = sJg[m];
+  return true;
+}
+
+// The hot loops, compiled for AVX-512, AVX2 and the baseline and dispatched at run time.
+#define OPTISTRAIN_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+OPTISTRAIN_CLONES double prepare6(const ImageView& ref, const Subset& q, double* ft, double* J, double* H,
+                                  double* sJ, double* sJf) {
+  return prepare_impl<6>(ref, q, ft, J, H, sJ, sJf);
+}
+OPTISTRAIN_CLONES double prepare12(const ImageView& ref, const Subset& q, double* ft, double* J, double* H,
+                                   double* sJ, double* sJf) {
+  return prepare_impl<12>(ref, q, ft, J, H, sJ, sJf);
+}
+OPTISTRAIN_CLONES bool sample6(const BSplineImage& cur, const Subset& q, const Warp& w, const double* ft,
+                               const double* J, double* sums) {
+  return sample_impl<6>(cur, q, w, ft, J, sums);
+}
+OPTISTRAIN_CLONES bool sample12(const BSplineImage& cur, const Subset& q, const Warp& w, const double* ft,
+                                const double* J, double* sums) {
+  return sample_impl<12>(cur, q, w, ft, J, sums);
+}
+#undef OPTISTRAIN_CLONES
+
+template <int P>
+Outcome refine_one(const ImageView& ref, const BSplineImage& cur, double cx, double cy, const double* seed,
+                   const Settings& s, Scratch<P>& w, double* params, std::int32_t* iterations, double* zncc_out) {
+  using VecP = Eigen::Matrix<double, P, 1>;
+  using MatP = Eigen::Matrix<double, P, P, Eigen::RowMajor>;
+  constexpr int half = P / 2;  // shape terms per displacement component
+  const int N = s.block, n = N * N;
+  *iterations = 0;
+  *zncc_out = 0.0;
+  Subset q;
+  q.N = N, q.cx = cx, q.cy = cy;
+  q.x0 = static_cast<int>(std::floor(cx - 0.5 * (N - 1) + 0.5));
+  q.y0 = static_cast<int>(std::floor(cy - 0.5 * (N - 1) + 0.5));
+  q.dx0 = q.x0 - cx, q.dy0 = q.y0 - cy;
+  if (q.x0 < 2 || q.y0 < 2 || q.x0 + N + 2 > ref.width || q.y0 + N + 2 > ref.height) return Outcome::outside;
+
+  MatP H;
+  VecP sum_J, sum_Jf;
+  const double ff = P == 6 ? prepare6(ref, q, w.ft.data(), w.J.data(), H.data(), sum_J.data(), sum_Jf.data())
+                           : prepare12(ref, q, w.ft.data(), w.J.data(), H.data(), sum_J.data(), sum_Jf.data());
+  if (!(ff > 0.0) || ff <= n * s.min_std * s.min_std) return Outcome::low_texture;
+  const double df = std::sqrt(ff);
+  // prepare filled the lower triangle of the row-major H
+  const Eigen::LDLT<MatP, Eigen::Lower> solver(H);
+  if (solver.info() != Eigen::Success || !solver.isPositive() ||
+      !(solver.vectorD().minCoeff() > 1e-12 * solver.vectorD().maxCoeff()))
+    return Outcome::low_texture;
+
+  double p[kParams];
+  std::copy(seed, seed + kParams, p);
+  if (P == 6) std::fill(p + 6, p + kParams, 0.0);
+  Warp warp = warp_from_params(p);
+  const double h = 0.5 * (N - 1);  // farthest subset pixel from the centre, per axis
+  bool converged = false;
+  double sums[3 + P];
+  for (int it = 1; it <= s.max_iterations; ++it) {
+    *iterations = it;
+    const bool in = P == 6 ? sample6(cur, q, warp, w.ft.data(), w.J.data(), sums)
+                           : sample12(cur, q, warp, w.ft.data(), w.J.data(), sums);
+    if (!in) return Outcome::outside;
+    const double gm = sums[0] / n, gg = sums[1] - n * gm * gm;
+    if (!(gg > 0.0) || gg <= n * s.min_std * s.min_std) return Outcome::low_texture;
+    const double dg = std::sqrt(gg);
+    *zncc_out = sums[2] / (df * dg);
+    const double scale = df / dg;
+    const VecP b = sum_Jf - scale * (Eigen::Map<const VecP>(sums + 3) - gm * sum_J);
+    const VecP dq = -solver.solve(b);
+    if (!dq.allFinite()) return Outcome::diverged;
+    // dq in the Jacobian's order: (u, ux, uy[, uxx, uxy, uyy], v, vx, vy[, ...]).
+    double dp[kParams] = {dq[0], dq[half], dq[1], dq[2], dq[half + 1], dq[half + 2], 0, 0, 0, 0, 0, 0};
+    if (P == 12) {
+      dp[6] = dq[3], dp[7] = dq[4], dp[8] = dq[5], dp[9] = dq[half + 3], dp[10] = dq[half + 4], dp[11] = dq[half + 5];
+    }
+    const Mat6 inc = lifted(warp_from_params(dp));
+    warp = from_lifted(lifted(warp) * inc.inverse());
+    double norm2 = dp[0] * dp[0] + dp[1] * dp[1];
+    for (int m = 2; m < 6; ++m) norm2 += h * h * dp[m] * dp[m];
+    for (int m = 6; m < 12; ++m) norm2 += 0.25 * h * h * h * h * dp[m] * dp[m];
+    if (!(norm2 < 1e6)) return Outcome::diverged;
+    if (norm2 < s.tolerance * s.tolerance) {
+      converged = true;
+      break;
+    }
+  }
+  double result[kParams];
+  params_from_warp(warp, result);
+  if (P == 6) std::fill(result + 6, result + kParams, 0.0);
+  if (!converged || std::hypot(result[0] - seed[0], result[1] - seed[1]) > s.max_shift ||
+      *zncc_out < s.min_zncc)
+    return Outcome::diverged;
+  for (int m = 2; m < 6; ++m)
+    if (std::abs(result[m]) > s.max_gradient) return Outcome::diverged;
+  std::copy(result, result + kParams, params);
+  return Outcome::converged;
+}
+
+template <int P>
+void refine_all(const ImageView& ref, const BSplineImage& cur, const double* centres, const double* seeds,
+                const std::uint8_t* active, std::size_t n, const Settings& s, Results out) {
+  const int threads = s.threads > 0 ? s.threads : omp_get_max_threads();
+#pragma omp parallel num_threads(threads)
+  {
+    Scratch<P> scratch(s.block * s.block);
+#pragma omp for schedule(dynamic, 16)
+    for (std::ptrdiff_t i = 0; i < static_cast<std::ptrdiff_t>(n); ++i) {
+      const double* seed = seeds + i * kParams;
+      double* params = out.params + i * kParams;
+      std::copy(seed, seed + kParams, params);
+      if (P == 6) std::fill(params + 6, params + kParams, 0.0);
+      if (active && !active[i]) {
+        out.iterations[i] = 0, out.zncc[i] = 0.0, out.outcome[i] = static_cast<std::uint8_t>(Outcome::skipped);
+        continue;
+      }
+      const Outcome o = refine_one<P>(ref, cur, centres[2 * i], centres[2 * i + 1], seed, s, scratch, params,
+                                      &out.iterations[i], &out.zncc[i]);
+      out.outcome[i] = static_cast<std::uint8_t>(o);
+    }
+  }
+}
+
+}  // namespace
+
+void refine_points(const ImageView& ref, const BSplineImage& cur, const double* centres, const double* seeds,
+                   const std::uint8_t* active, std::size_t n, const Settings& s, Results out) {
+  if (s.shape == Shape::quadratic)
+    refine_all<12>(ref, cur, centres, seeds, active, n, s, out);
+  else
+    refine_all<6>(ref, cur, centres, seeds, active, n, s, out);
+}
+
+}  // namespace optistrain::refine

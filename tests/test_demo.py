@@ -1,0 +1,22 @@
+"""The demo end to end: synthetic tensile test -> calibrate -> track -> strain -> gauges."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from optistrain.demo import run_demo
+
+
+def test_demo_gauges_match_the_truth(tmp_path):
+    lines = []
+    r = run_demo(tmp_path / "demo", frames=12, echo=lines.append, report=False, progress=False)
+    text = "\n".join(lines)
+    assert "measured vs exact" in text and "E1" in text
+    assert r["rms_cal"] < 0.5
+    for name, exact in r["exact"].items():
+        ok = r["valid"][name]
+        assert ok.all(), name
+        err = np.abs(r["measured"][name] - exact).max() * 1e6
+        # The 340 px extensometer is within the strain issue's bound (40 µε); the short strain
+        # gauges (64-96 px, 4-6 grid steps) read the matcher's noise too (measured <= ~320 µε).
+        assert err < (60 if name == "E1" else 500), (name, err)

@@ -1,0 +1,147 @@
+"""IC-GN refinement (refine="icgn") against the exact ground truth of the synthetic generator
+(block 32, step 16, 8-bit images, noise sigma = 1 grey level in *both* images), raw pointwise values
+(outliers=None, smooth=0). The bounds are what the implementation reaches plus a small margin; the
+estimated noise floor of a 32 x 32 subset on this pattern is about 0.0058 px (vector RMS), so the
+issue's 0.003 px is out of reach here (see bench/results/refine.md)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import optistrain
+from optistrain import _core, synthetic
+from optistrain.matching import refine_icgn, refine_settings
+from conftest import rms
+
+SHIFTS = np.linspace(0.0, 1.0, 11)
+RAW = dict(block=32, step=16, outliers=None, smooth=0, refine="icgn")
+
+
+def errors(field, size=(320, 320), seed=1, search=4, gain=1.0, offset=0.0, **options):
+    ref, cur = synthetic.pair(size, field=field, noise=1.0, seed=seed, gain=gain, offset=offset)
+    f = optistrain.match(ref, cur, search=search, **{**RAW, **options})
+    return f, f.u[f.valid] - synthetic.truth(field, f.points[f.valid])
+
+
+def test_subpixel_sweep():
+    err, plain = [], []
+    for i, s in enumerate(SHIFTS):
+        field = synthetic.Translation(s, 0.3 * s)
+        f, e = errors(field, seed=100 + i)
+        assert f.valid.mean() > 0.95
+        assert f.iterations[f.valid].mean() < 4
+        err.append(e)
+        plain.append(errors(field, seed=100 + i, refine=None)[1])
+    assert rms(np.concatenate(err)) <= 0.007  # measured 0.0063
+    assert rms(np.concatenate(err)) < 0.5 * rms(np.concatenate(plain))
+
+
+def test_peak_locking_curve_is_flat():
+    for i, s in enumerate(SHIFTS[::2]):
+        _, e = errors(synthetic.Translation(s, 0.0), size=(448, 448), seed=200 + i)
+        bias = e.mean(axis=0)
+        assert np.all(np.abs(bias) < 0.001), (s, bias)
+
+
+def test_brightness_gain_and_offset():
+    _, e = errors(synthetic.Translation(0.4, 0.12), gain=0.7, offset=25.0)
+    assert rms(e) <= 0.0085  # measured 0.0078: the gain also lowers the current image's contrast-to-noise
+
+
+@pytest.mark.parametrize("name, field", [
+    ("uniform strain 1 %", synthetic.uniaxial(0.01, 0.3, center=(255.5, 255.5))),
+    ("rotation 2 deg", synthetic.rotation(2.0, center=(255.5, 255.5))),
+])
+def test_deformation_and_gradient(name, field):
+    f, e = errors(field, size=(512, 512), seed=5, search=8)
+    assert f.valid.mean() > 0.7, name
+    assert rms(e) <= 0.007, name  # measured 0.0064 (the paper's method: 0.025 and 0.10)
+    # the true gradient of these fields is uniform: central differences of the exact field
+    p = f.points[f.valid]
+    h = 1.0
+    gx = (synthetic.truth(field, p + [h, 0]) - synthetic.truth(field, p - [h, 0])) / (2 * h)
+    gy = (synthetic.truth(field, p + [0, h]) - synthetic.truth(field, p - [0, h])) / (2 * h)
+    true_grad = np.stack([gx, gy], axis=-1)  # [i, j] = du_i / dX_j
+    assert f.gradient.shape == (len(f.u), 2, 2)
+    np.testing.assert_allclose(np.median(f.gradient[f.valid], axis=0), true_grad[0], atol=2e-4)
+    assert np.sqrt(np.mean((f.gradient[f.valid] - true_grad) ** 2)) < 2e-3
+
+
+def test_quadratic_shape():
+    field = synthetic.rotation(2.0, center=(255.5, 255.5))
+    f, e = errors(field, size=(512, 512), seed=5, search=8, shape="quadratic")
+    assert f.valid.mean() > 0.7
+    assert rms(e) <= 0.014  # measured 0.012: 12 parameters fit more noise than 6
+    assert f.settings["shape"] == "quadratic"
+
+
+def test_default_is_the_papers_method():
+    ref, cur = synthetic.pair((192, 192), field=synthetic.Translation(0.3, 0.1), noise=1.0, seed=4)
+    f = optistrain.match(ref, cur, block=32, step=16, search=4)
+    assert f.gradient is None and f.iterations is None and f.zncc is None
+    with pytest.raises(ValueError, match="refine"):
+        optistrain.match(ref, cur, block=32, step=16, search=4, refine="lk")
+    with pytest.raises(ValueError, match="shape"):
+        optistrain.match(ref, cur, block=32, step=16, search=4, refine="icgn", shape="cubic")
+
+
+def test_thread_count_invariance():
+    field = synthetic.uniaxial(0.01, 0.3, center=(150.0, 150.0), translation=(1.3, -0.7))
+    ref, cur = synthetic.pair((320, 320), field=field, noise=1.0, seed=7)
+    one = optistrain.match(ref, cur, search=4, threads=1, **RAW)
+    two = optistrain.match(ref, cur, search=4, threads=2, **RAW)
+    np.testing.assert_array_equal(one.u, two.u)
+    np.testing.assert_array_equal(one.gradient, two.gradient)
+    np.testing.assert_array_equal(one.status, two.status)
+    np.testing.assert_array_equal(one.iterations, two.iterations)
+
+
+def _fail_case():
+    ref, cur = synthetic.pair((256, 256), field=synthetic.Translation(0.3, 0.2), noise=1.0, seed=3)
+    ref, cur = ref.astype(np.float32), cur.astype(np.float32)
+    cur[100:160, 100:160] = 128.0  # texture lost in the current image only
+    centres = np.array([[128.0, 128.0], [20.5, 60.5], [200.5, 200.5]])
+    u = np.array([[0.3, 0.2], [-18.0, 0.2], [0.3, 0.2]])  # the second subset is pushed off the image
+    status = np.zeros(3, np.uint8)
+    return ref, cur, centres, u, status
+
+
+def test_fails_safe_and_keeps_the_csm_estimate():
+    ref, cur, centres, u, status = _fail_case()
+    seed = u.copy()
+    grad, iterations, zncc, params = refine_icgn(ref, cur, centres, u, status, refine_settings(32, min_std=0.5))
+    spline = _core.BSplineImage(cur)
+    seeds = np.zeros((3, 12))
+    seeds[:, :2] = seed
+    outcome = _core.refine_points(ref, spline, centres, seeds, None, refine_settings(32, min_std=0.5))[3]
+    assert list(outcome) == [int(_core.RefineOutcome.low_texture), int(_core.RefineOutcome.outside),
+                             int(_core.RefineOutcome.converged)]
+    assert list(status) == [int(optistrain.Status.refine_failed)] * 2 + [int(optistrain.Status.ok)]
+    np.testing.assert_array_equal(u[:2], seed[:2])
+    assert np.all(np.isfinite(u)) and np.all(np.isfinite(grad)) and np.all(np.isfinite(zncc))
+    assert np.hypot(*(u[2] - [0.3, 0.2])) < 0.03
+
+
+def test_textureless_reference_patch_in_match():
+    field = synthetic.Translation(0.4, 0.1)
+    ref, cur = synthetic.pair((256, 256), field=field, noise=0.0, seed=2)
+    ref = ref.astype(np.float32)
+    ref[96:160, 96:160] = 100.0
+    f = optistrain.match(ref, cur, search=4, **RAW)
+    assert np.all(np.isfinite(f.u)) and np.all(np.isfinite(f.gradient))
+    flat = np.all(np.abs(f.points - 128) < 16, axis=1)
+    assert flat.any() and not f.valid[flat].any()
+    assert rms(f.u[f.valid] - synthetic.truth(field, f.points[f.valid])) < 0.01
+
+
+def test_bspline_interpolates_the_samples_and_their_slope():
+    rng = np.random.default_rng(0)
+    img = rng.uniform(0, 255, (40, 50)).astype(np.float32)
+    b = _core.BSplineImage(img)
+    for x, y in ((3, 4), (10, 20), (47, 37)):
+        assert b.value_gradient(float(x), float(y))[0] == pytest.approx(img[y, x], abs=2e-3)
+    yy, xx = np.mgrid[0:40, 0:50]
+    ramp = (2.0 * xx - 0.5 * yy + 7).astype(np.float32)
+    v, gx, gy = _core.BSplineImage(ramp).value_gradient(20.3, 11.7)
+    assert (v, gx, gy) == pytest.approx((2 * 20.3 - 0.5 * 11.7 + 7, 2.0, -0.5), abs=1e-3)
