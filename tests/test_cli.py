@@ -46,6 +46,12 @@ def test_run_from_flags_stores_config_and_repeats(frames, tmp_path, capsys):
     assert "results written to" in text and "E1" in text
     stored = config.stored_config(out)
     assert stored["block"] == 16 and stored["gauges"][0]["name"] == "E1" and stored["images"] == str(frames)
+    # Strain and gauges are stored beside the displacements, equal to what the run data computes.
+    strain, gauges = optistrain.results.read_derived(out)
+    data = config.load_run(out)
+    np.testing.assert_array_equal(strain["small_exx"], data.strain.exx)
+    np.testing.assert_array_equal(gauges["E1"], np.atleast_1d(data.gauges["E1"]))
+    assert strain["small_exx"].shape == optistrain.load(out).valid.shape
     # The stored configuration reproduces the run bit for bit.
     code, _, err = run_cli(capsys, "run", out, "--out", tmp_path / "again.h5", "--quiet")
     assert code == 0, err

@@ -132,7 +132,11 @@ def test_textureless_reference_patch_in_match():
     assert np.all(np.isfinite(f.u)) and np.all(np.isfinite(f.gradient))
     flat = np.all(np.abs(f.points - 128) < 16, axis=1)
     assert flat.any() and not f.valid[flat].any()
-    assert rms(f.u[f.valid] - synthetic.truth(field, f.points[f.valid])) < 0.01
+    # Blocks straddling the patch's edge really see different content in the two images; away
+    # from it the refinement is unaffected.
+    away = f.valid & np.any(np.abs(f.points - 128) >= 48, axis=1)
+    assert away.sum() > 100
+    assert rms(f.u[away] - synthetic.truth(field, f.points[away])) < 0.01
 
 
 def test_bspline_interpolates_the_samples_and_their_slope():

@@ -386,6 +386,11 @@ def run(cfg: dict, *, resume: bool = False, overwrite: bool = False, progress: b
                    overwrite=overwrite and not resume, progress=progress)
     with h5py.File(out, "r+") as h5:
         h5.attrs[RUN_CONFIG_ATTR] = json.dumps(cfg, sort_keys=True)
+    # Strain and gauge readings are stored beside the displacements (groups "strain", "gauges").
+    from .results import write_derived
+
+    data = load_run(out)
+    write_derived(out, data.strain, data.gauges, data.gauge_valid)
     return result
 
 

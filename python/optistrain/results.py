@@ -194,3 +194,55 @@ def base_quality(previous, base_index: int) -> float | None:
         return None
     t = int(later[0])
     return _quality(previous.score[t], previous.status[t])
+
+
+# --------------------------------------------------------------------------- derived results
+
+
+def write_derived(path, strain_field, gauges: dict | None = None, gauge_valid: dict | None = None,
+                  gauge_units: str = "1") -> None:
+    """Store a strain field and gauge readings beside the displacements of a results file.
+
+    Group ``strain``: one (T, n) dataset per component of :meth:`StrainField.to_dict` (dimensionless;
+    ``grad`` is (T, n, 2, 2)), with ``window``, ``method``, ``measure`` and ``units`` (of the
+    positions the gradient was taken in) as attributes. Group ``gauges``: one (T,) dataset per gauge
+    (relative elongation, dimensionless) and ``<name>_valid``. Both groups are replaced if present;
+    the displacement data are not touched.
+    """
+    with h5py.File(path, "r+") as h5:
+        _check_format(h5, path)
+        for name in ("strain", "gauges"):
+            if name in h5:
+                del h5[name]
+        group = h5.create_group("strain")
+        for key, value in strain_field.to_dict().items():
+            if key in ("points", "grid_shape"):
+                continue
+            if isinstance(value, np.ndarray):
+                group.create_dataset(key, data=value)
+            else:
+                group.attrs[key] = value
+        if gauges:
+            g = h5.create_group("gauges")
+            g.attrs["units"] = gauge_units
+            for key, value in gauges.items():
+                g.create_dataset(key, data=np.atleast_1d(np.asarray(value, dtype=np.float64)))
+                if gauge_valid and key in gauge_valid:
+                    g.create_dataset(f"{key}_valid", data=np.atleast_1d(np.asarray(gauge_valid[key], dtype=bool)))
+        h5.flush()
+
+
+def read_derived(path) -> tuple[dict | None, dict | None]:
+    """The ``strain`` and ``gauges`` groups of a results file as dicts of arrays (None if absent)."""
+    with h5py.File(path, "r") as h5:
+        _check_format(h5, path)
+        out = []
+        for name in ("strain", "gauges"):
+            if name not in h5:
+                out.append(None)
+                continue
+            group = h5[name]
+            d = {k: group[k][()] for k in group}
+            d.update({k: v for k, v in group.attrs.items()})
+            out.append(d)
+    return out[0], out[1]

@@ -9,6 +9,7 @@ set(OPTISTRAIN_CPP_TESTS
   test_subpixel
   test_match
   test_filters
+  test_refine
 )
 foreach(name IN LISTS OPTISTRAIN_CPP_TESTS)
   add_executable(${name} ${name}.cpp)
