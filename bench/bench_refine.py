@@ -1,0 +1,103 @@
+#!/usr/bin/env python3
+"""Accuracy and speed of IC-GN refinement (optistrain.match(refine="icgn")) against the paper's
+method, on the project's exact-ground-truth generator (block 32, step 16, noise sigma 1 GL in both
+images, raw pointwise values: outliers=None, smooth=0), and the speed on the 2048 x 2048 pair of
+the matching benchmark side by side with OpenCV Farneback.
+
+Run ``python bench/bench_refine.py`` (``--quick`` skips the 2048 px speed case); results are
+written to bench/results/refine.md by hand from its output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+import optistrain
+from optistrain import _core, synthetic
+from optistrain.matching import refine_icgn, refine_settings
+
+
+def rms(e):
+    return float(np.sqrt(np.mean(np.sum(e ** 2, axis=-1))))
+
+
+def case_errors(field, size, seeds, search, **options):
+    errs = []
+    for seed in seeds:
+        ref, cur = synthetic.pair(size, field=field(seed) if callable(field) and not isinstance(
+            field, synthetic.DisplacementField) else field, noise=1.0, seed=seed,
+            gain=options.pop("gain", 1.0), offset=options.pop("offset", 0.0))
+        fld = field(seed) if callable(field) and not isinstance(field, synthetic.DisplacementField) else field
+        f = optistrain.match(ref, cur, block=32, step=16, search=search, outliers=None, smooth=0, **options)
+        errs.append(f.u[f.valid] - synthetic.truth(fld, f.points[f.valid]))
+    return np.concatenate(errs)
+
+
+def accuracy():
+    shifts = np.linspace(0.0, 1.0, 11)
+    rows = []
+    for name, opts in (("paper (CSM + Gaussian, shift_iterations=0)", dict(shift_iterations=0)),
+                       ("CSM + image-shift refinement (default)", {}),
+                       ("IC-GN affine", dict(refine="icgn")),
+                       ("IC-GN quadratic", dict(refine="icgn", shape="quadratic"))):
+        sweep = np.concatenate([case_errors(synthetic.Translation(s, 0.3 * s), (320, 320), [100 + i], 4, **opts)
+                                for i, s in enumerate(shifts)])
+        bright = case_errors(synthetic.Translation(0.4, 0.12), (320, 320), [1, 2], 4, gain=0.7, offset=25.0, **opts)
+        strain = case_errors(synthetic.uniaxial(0.01, 0.3, center=(255.5, 255.5)), (512, 512), [5], 8, **opts)
+        rot = case_errors(synthetic.rotation(2.0, center=(255.5, 255.5)), (512, 512), [5], 8, **opts)
+        locking = []
+        for i, s in enumerate(shifts):
+            e = case_errors(synthetic.Translation(s, 0.0), (448, 448), [200 + i], 4, **opts)
+            locking.append(e.mean(axis=0)[0])
+        rows.append((name, rms(sweep), rms(sweep) / np.sqrt(2), rms(bright), rms(strain), rms(rot),
+                     float(np.max(np.abs(locking)))))
+    print("| method | sweep RMS (px) | per component | gain 0.7/offset 25 | 1 % strain | 2° rotation | max |bias| over shifts |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r[0]} | " + " | ".join(f"{v:.4f}" for v in r[1:]) + " |")
+
+
+def speed(repeats):
+    import cv2
+    fld = synthetic.Translation(5.3, -2.7)
+    ref, cur = synthetic.pair((2048, 2048), field=fld, noise=1.0, seed=1)
+    r32, c32 = ref.astype(np.float32), cur.astype(np.float32)
+    print(f"2048 x 2048, {os.cpu_count()} CPUs, load average {os.getloadavg()}")
+    for rep in range(repeats):
+        out = {}
+        for strategy in ("full", "propagate"):
+            t0, c0 = time.perf_counter(), time.process_time()
+            f = optistrain.match(ref, cur, block=32, step=16, search=16, outliers=None, smooth=0,
+                                 shift_iterations=0, strategy=strategy)
+            t1, c1 = time.perf_counter(), time.process_time()
+            spline = _core.BSplineImage(c32)
+            t2 = time.perf_counter()
+            u, st = f.u.copy(), f.status.copy()
+            _, it, _, _ = refine_icgn(r32, spline, f.points, u, st, refine_settings(32, min_std=f.settings["min_std"]))
+            t3, c3 = time.perf_counter(), time.process_time()
+            ok = st == 0
+            out[strategy] = (len(u), t1 - t0, t2 - t1, t3 - t2, c1 - c0, c3 - c1, it[ok].mean(),
+                             rms(u[ok] - synthetic.truth(fld, f.points[ok])))
+        t0, c0 = time.perf_counter(), time.process_time()
+        flow = cv2.calcOpticalFlowFarneback(ref, cur, None, pyr_scale=0.5, levels=4, winsize=21, iterations=3,
+                                            poly_n=7, poly_sigma=1.5, flags=0)
+        tf, cf = time.perf_counter() - t0, time.process_time() - c0
+        for k, v in out.items():
+            print(f"round {rep}: CSM {k}: n={v[0]} seed {v[1]:.3f} s wall ({v[4]:.3f} CPU), B-spline prefilter "
+                  f"{v[2]:.3f} s, IC-GN {v[3]:.3f} s wall ({v[5]:.3f} CPU), total {v[1] + v[2] + v[3]:.3f} s; "
+                  f"{v[6]:.2f} iterations/point, RMS {v[7]:.4f} px")
+        print(f"round {rep}: Farneback {tf:.3f} s wall ({cf:.3f} CPU)")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--repeats", type=int, default=2)
+    args = ap.parse_args()
+    accuracy()
+    if not args.quick:
+        speed(args.repeats)
