@@ -91,3 +91,15 @@ def test_invalid_frame_flagged(tensile_sequence):
         optistrain.extensometer(bad, (c - 100, c), (c + 100, c))
     x, ok = optistrain.extensometer(bad, (c - 100, c), (c + 100, c), return_valid=True)
     assert ok.tolist() == [True, True, False, True, True] and x[2] == 0.0
+
+
+@pytest.mark.parametrize("strain_value", [0.001, 0.01])
+def test_extensometer_within_20_microstrain_with_icgn(strain_value):
+    # The bound (block 32, step 16, noise 1, 200 px gauge length) with IC-GN refinement and
+    # 80 px end lines (each end is the mean of a short line of points); measured <= 14 µε here.
+    for seed in range(3):
+        field = optistrain.synthetic.uniaxial(strain_value, 0.3, center=(255.5, 255.5))
+        ref, cur = optistrain.synthetic.pair((512, 512), field=field, noise=1.0, seed=seed)
+        f = optistrain.match(ref, cur, block=32, step=16, search=8, refine="icgn")
+        e = optistrain.extensometer(f, a=(155.5, 255.5), b=(355.5, 255.5), line=80.0, window=7)
+        assert abs(e - strain_value) * 1e6 <= 20.0, (seed, e)
