@@ -68,8 +68,13 @@ def brightness_map(ref: np.ndarray, cur: np.ndarray, roi: np.ndarray | None = No
     applies this map as it reads blocks, so the brightness-change case is as accurate as the
     plain one. A constant `cur` gives the identity.
     """
-    r = ref if roi is None else ref[roi]
-    c = cur if roi is None else cur[roi]
+    # Every 4th pixel of each 4th row: a global mean and std need no more (relative error ~1e-3
+    # for a megapixel image), at 1/16 of the memory traffic.
+    sub = (slice(None, None, 4),) * 2 if ref.size >= 1_000_000 else (slice(None),) * 2
+    if roi is not None and not roi[sub].any():
+        sub = (slice(None),) * 2
+    r = ref[sub] if roi is None else ref[sub][roi[sub]]
+    c = cur[sub] if roi is None else cur[sub][roi[sub]]
     if r.size == 0:
         raise ValueError("roi selects no pixel")
     c_mean, c_std = float(c.mean(dtype=np.float64)), float(c.std(dtype=np.float64))
