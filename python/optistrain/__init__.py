@@ -16,5 +16,8 @@ from .results import load
 from .track import Track, track
 
 __version__ = "0.1.0"
-__all__ = ["Calibration", "Field", "Gauges", "calibrate", "Status", "StrainField", "extensometer", "strain", "strain_gauge", "filters", "grid", "match", "similarity_map", "synthetic", "__version__",
-           "FrameError", "Track", "load", "read_frames", "track"]
+__all__ = [
+    "Calibration", "Field", "FrameError", "Gauges", "Status", "StrainField", "Track", "__version__",
+    "calibrate", "extensometer", "filters", "grid", "load", "match", "read_frames", "similarity_map", "strain",
+    "strain_gauge", "synthetic", "track",
+]

@@ -137,9 +137,9 @@ def refine_icgn(ref: np.ndarray, cur, centres: np.ndarray, u: np.ndarray, status
 
 
 def match(ref, cur, block: int | None = None, step: int | None = None, search: int = 16, *,
-          k: float = 0.2, subpixel: str = "gaussian", fit_window: int = 3, shift_iterations: int = 2, strategy: str = "full",
-          roi=None, normalize: bool = True, search_centres=None, outliers: str | None = "rms", outlier_factor: float = 0.5,
-          outlier_floor: float = 1.0, median_threshold: float = 2.0, median_eps: float = 0.1,
+          k: float = 0.2, subpixel: str = "gaussian", fit_window: int = 3, shift_iterations: int = 2,
+          strategy: str = "full", roi=None, normalize: bool = True, search_centres=None,
+          outliers: str | None = "rms", outlier_factor: float = 0.5, outlier_floor: float = 1.0, median_threshold: float = 2.0, median_eps: float = 0.1,
           smooth: float = 0.5, min_std: float | None = None, min_score: float = 0.5,
           seeds: int = 9, local_search: int = 2, collapse: float = 0.75,
           refine: str | None = None, shape: str = "affine", refine_tolerance: float = 1e-3,
@@ -291,8 +291,8 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
     _core.gaussian_smooth(u, status, *grid_shape, smooth)
 
     record = dict(block=block, step=step, search=int(search), k=float(k), subpixel=subpixel,
-                  fit_window=int(fit_window), shift_iterations=int(shift_iterations), normalize=bool(normalize), strategy=strategy, outliers=outliers, smooth=smooth,
-                  min_std=settings.min_std, min_score=float(min_score), roi=roi is not None, refine=refine,
+                  fit_window=int(fit_window), shift_iterations=int(shift_iterations), normalize=bool(normalize),
+                  strategy=strategy, outliers=outliers, smooth=smooth, min_std=settings.min_std, min_score=float(min_score), roi=roi is not None, refine=refine,
                   calibration=None if calibration is None else calibration.to_dict())
     if refine is not None:
         record.update(shape=shape, refine_tolerance=rsettings.tolerance, max_iterations=rsettings.max_iterations,
