@@ -3,6 +3,7 @@ data folder ``../shared/data`` (beside the clone in CI; tests that need it skip 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,18 @@ def shared_data(folder: str) -> Path:
     if not path.is_dir():
         pytest.skip(f"benchmark data {path} is absent (it sits beside the clone in CI, not in a fresh clone)")
     return path
+
+
+@dataclass
+class GridResult:
+    """The least a strain or gauge function needs of a result: points, u ((n, 2) or (T, n, 2)),
+    valid and grid_shape (what match's Field and track's Track both carry)."""
+
+    points: np.ndarray
+    u: np.ndarray
+    valid: np.ndarray
+    grid_shape: tuple
+    units: str = "px"
 
 
 def rms(err: np.ndarray) -> float:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -10,15 +9,9 @@ import pytest
 import optistrain
 from optistrain import synthetic
 from optistrain.grid import block_grid
+from conftest import GridResult as Result
 
 
-@dataclass
-class Result:
-    points: np.ndarray
-    u: np.ndarray
-    valid: np.ndarray
-    grid_shape: tuple
-    units: str = "px"
 
 
 def test_exact_affine_gauges():

@@ -4,7 +4,6 @@ measured on the synthetic generator (block 32, step 16, noise sigma 1), and DIC 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -13,19 +12,12 @@ import optistrain
 from optistrain import synthetic
 from optistrain.grid import block_grid
 
-from conftest import shared_data
+from conftest import GridResult as Result, shared_data
 
 SIZE = 512
 C = (SIZE - 1) / 2
 
 
-@dataclass
-class Result:
-    points: np.ndarray
-    u: np.ndarray
-    valid: np.ndarray
-    grid_shape: tuple
-    units: str = "px"
 
 
 def exact(field, shape=(256, 256)):
