@@ -111,9 +111,12 @@ std::size_t match_propagate(const ImageView& ref, const ImageView& cur, const do
         if (nb >= 0) {
           const int px = static_cast<int>(std::lround(out.u[2 * nb])), py = static_cast<int>(std::lround(out.u[2 * nb + 1]));
           matcher.match(ref, cur, x0, y0, px, py, prop.local_search, u, out.score + i, out.status + i);
+          // The local result stands unless its peak may lie outside the small window (search_edge,
+          // low_score) or its score collapsed against the neighbour's; a full search cannot help
+          // a textureless or outside block.
           const Status st = static_cast<Status>(out.status[i]);
-          if (st == Status::ok || st == Status::fit_failed || st == Status::low_texture || st == Status::outside)
-            if (!(st == Status::ok && out.score[i] < prop.collapse * nb_score)) continue;
+          const bool collapsed = st == Status::ok && out.score[i] < prop.collapse * nb_score;
+          if (st != Status::search_edge && st != Status::low_score && !collapsed) continue;
         }
         // Seed, or the local search collapsed: search the whole window, keep the better peak.
         double lu[2] = {u[0], u[1]}, lscore = nb >= 0 ? out.score[i] : -2.0;
