@@ -178,3 +178,31 @@ def test_calibration_scale_and_record(tensile):
     b = optistrain.track(frames, update="displacement", max_displacement=1.5, progress=False)
     assert np.array_equal(a.base, b.base) and np.array_equal(a.u, b.u)
     assert a.scale == pytest.approx(0.01) and a.settings["calibration"]["units"] == "mm"
+
+
+def test_refine_icgn_sequence(tmp_path):
+    """IC-GN refinement in the tracker: much more accurate under strain; settings stored; resume exact."""
+    fields = [synthetic.uniaxial(0.02 * k / 11, 0.3, center=CENTRE, translation=(3.0 * k / 11, 4.0 * k / 11))
+              for k in range(12)]
+    frames = list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=3))
+    plain = optistrain.track(frames, block=32, step=16, search=4, progress=False)
+    refined = optistrain.track(frames, block=32, step=16, search=4, refine="icgn", progress=False)
+    # measured: 0.035 px without, 0.005 px with the refinement
+    assert final_rms(refined, fields) < 0.6 * final_rms(plain, fields)
+    assert final_rms(refined, fields) < 0.01
+    assert refined.settings["refine"] == "icgn" and refined.settings["shape"] == "affine"
+    assert plain.settings["refine"] is None and "shape" not in plain.settings
+    # with base updates (fractional offsets, gradient seeds since each base): an interrupted run resumed
+    # with the same settings is identical to an uninterrupted one
+    opts = dict(block=32, step=16, search=4, update=4, refine="icgn", progress=False)
+    whole = optistrain.track(frames, **opts)
+    assert final_rms(whole, fields) < 0.01
+    out = tmp_path / "run.h5"
+    part = optistrain.track(frames, out=out, callback=lambda t, f: t < 6, **opts)
+    assert not part.complete and len(part) == 7
+    with pytest.raises(ValueError, match="settings differ"):
+        optistrain.track(frames, out=out, resume=True, **{**opts, "shape": "quadratic"})
+    resumed = optistrain.track(frames, out=out, resume=True, **opts)
+    assert resumed.complete
+    for name in ("u", "score", "status", "base", "updated"):
+        np.testing.assert_array_equal(getattr(resumed, name), getattr(whole, name), err_msg=name)

@@ -37,7 +37,7 @@ from .filters import replace_outliers_arrays
 from .frames import FrameError, read_frames
 from .grid import block_grid, default_block, inside_roi
 from .images import as_image, as_roi, brightness_map
-from .matching import OUTLIERS, _finite, _positive_int, _settings, default_min_std
+from .matching import OUTLIERS, REFINE, _finite, _positive_int, _settings, default_min_std, refine_icgn, refine_settings
 from .status import Status, is_valid
 
 UPDATE_POLICIES = ("first", "previous", "every", "displacement", "auto")
@@ -205,20 +205,26 @@ def fill_lost(d: np.ndarray, valid: np.ndarray, grid_shape: tuple[int, int]) -> 
     return d
 
 
-def _gradient_correction(d: np.ndarray, base_positions: np.ndarray, frac: np.ndarray,
-                         grid_shape: tuple[int, int]) -> np.ndarray:
-    """grad(d) . frac per point, grad(d) with respect to base-image positions (finite differences)."""
+def _grid_gradient(d: np.ndarray, base_positions: np.ndarray, grid_shape: tuple[int, int]) -> np.ndarray:
+    """(n, 2, 2) gradient of d with respect to base-image positions (finite differences on the grid);
+    the grid needs at least 2 rows and 2 columns."""
     rows, cols = grid_shape
-    if rows < 2 or cols < 2 or not np.any(frac):
-        return np.zeros_like(d)
     dg = d.reshape(rows, cols, 2)
     pg = base_positions.reshape(rows, cols, 2)
     dd_di, dd_dj = np.gradient(dg, axis=(0, 1))   # (rows, cols, 2) per grid axis
     dp_di, dp_dj = np.gradient(pg, axis=(0, 1))
     jd = np.stack([dd_dj, dd_di], axis=-1)         # [..., component, grid axis (j, i)]
     jp = np.stack([dp_dj, dp_di], axis=-1)
-    grad = jd @ np.linalg.inv(jp)                   # d(d)/d(base position)
-    return (grad @ frac.reshape(rows, cols, 2, 1))[..., 0].reshape(-1, 2)
+    return (jd @ np.linalg.inv(jp)).reshape(-1, 2, 2)  # d(d)/d(base position)
+
+
+def _gradient_correction(d: np.ndarray, base_positions: np.ndarray, frac: np.ndarray,
+                         grid_shape: tuple[int, int]) -> np.ndarray:
+    """grad(d) . frac per point, grad(d) with respect to base-image positions (finite differences)."""
+    rows, cols = grid_shape
+    if rows < 2 or cols < 2 or not np.any(frac):
+        return np.zeros_like(d)
+    return (_grid_gradient(d, base_positions, grid_shape) @ frac[..., None])[..., 0]
 
 
 @dataclass
@@ -246,9 +252,10 @@ class _Tracker:
     """The tracking loop's state machine; one call of :meth:`step` per frame."""
 
     def __init__(self, points, grid_shape, active, cfg: dict, settings: _core.MatchSettings, roi,
-                 fraction_gradient: bool = True):
+                 fraction_gradient: bool = True, refine: _core.RefineSettings | None = None):
         self.points, self.grid_shape, self.active = points, grid_shape, active
         self.cfg, self.settings, self.roi = cfg, settings, roi
+        self.refine = refine
         self.fraction_gradient = fraction_gradient
         self.active_u8 = None if active.all() else active.astype(np.uint8)
         self.state: _State | None = None
@@ -292,6 +299,8 @@ class _Tracker:
         else:
             s.gain, s.offset = 1.0, 0.0
         d, score, status = _core.match_points(st.base_image, image, st.centres, search_centres, self.active_u8, s)
+        if self.refine is not None:
+            self.refine_step(image, d, status)
         if cfg["outliers"] is not None:
             replace_outliers_arrays(d, status, self.grid_shape, cfg["outliers"], factor=cfg["outlier_factor"],
                                     floor=cfg["outlier_floor"], threshold=cfg["median_threshold"],
@@ -312,6 +321,21 @@ class _Tracker:
         else:
             st.u_prev2, st.u_prev = st.u_prev, u
         return u, score, status, updated
+
+    def refine_step(self, image: np.ndarray, d: np.ndarray, status: np.ndarray) -> None:
+        """IC-GN refinement of the CSM displacements d of the lattice blocks against the base, in place.
+
+        The shape parameters carry over from the previous frame: its displacement since the same base
+        (zero right after an update) seeds the gradient by finite differences on the grid, so the seed
+        depends on stored results only and a resumed run is identical.
+        """
+        st = self.state
+        seed = None
+        rows, cols = self.grid_shape
+        if rows >= 2 and cols >= 2:
+            seed = _grid_gradient(st.u_prev - st.base_u, st.centres + st.frac, self.grid_shape)
+        self.refine.min_std = st.min_std
+        refine_icgn(st.base_image, image, st.centres, d, status, self.refine, gradient=seed)
 
     def restore(self, previous: Track, base_index: int, base_image: np.ndarray) -> None:
         """Rebuild the tracker state after frame len(previous) - 1 from the stored results."""
@@ -368,7 +392,8 @@ def _calibration_scale(calibration, shape, source) -> float:
 
 def _config(shape, block, step, search, update, every, max_displacement, min_quality, predict, scale, k, subpixel,
             fit_window, shift_iterations, normalize, outliers, outlier_factor, outlier_floor, median_threshold,
-            median_eps, smooth, min_std, min_score, roi) -> dict:
+            median_eps, smooth, min_std, min_score, roi, refine=None, shape_function="affine", refine_tolerance=1e-3,
+            max_iterations=20, min_zncc=0.5) -> dict:
     block = default_block(shape) if block is None else _positive_int("block", block, 3)
     step = max(1, block // 2) if step is None else _positive_int("step", step)
     if isinstance(update, (int, np.integer)) and not isinstance(update, bool):
@@ -381,9 +406,15 @@ def _config(shape, block, step, search, update, every, max_displacement, min_qua
         raise ValueError(f"outliers must be one of {OUTLIERS}, got {outliers!r}")
     if update == "displacement" and max_displacement is None:
         raise ValueError('update="displacement" needs max_displacement (pixels, or mm with scale=)')
+    if refine not in REFINE:
+        raise ValueError(f"refine must be one of {REFINE}, got {refine!r}")
     scale = None if scale is None else _finite("scale", scale, 0.0)
     if scale == 0.0:
         raise ValueError("scale (mm/px) must be > 0")
+    icgn = {}
+    if refine is not None:
+        r = refine_settings(block, shape_function, refine_tolerance, max_iterations, 0.0, min_zncc)  # validates
+        icgn = dict(shape=shape_function, refine_tolerance=r.tolerance, max_iterations=r.max_iterations, min_zncc=r.min_zncc)
     return dict(
         block=block, step=step, search=_positive_int("search", search, 0), update=update,
         every=_positive_int("every", every),
@@ -394,7 +425,7 @@ def _config(shape, block, step, search, update, every, max_displacement, min_qua
         outliers=outliers, outlier_factor=float(outlier_factor), outlier_floor=float(outlier_floor),
         median_threshold=float(median_threshold), median_eps=float(median_eps),
         smooth=_finite("smooth", smooth, 0.0), min_std=None if min_std is None else _finite("min_std", min_std, 0.0),
-        min_score=_finite("min_score", min_score), roi=roi is not None)
+        min_score=_finite("min_score", min_score), roi=roi is not None, refine=refine, **icgn)
 
 
 def track(frames, block: int | None = 32, step: int | None = None, search: int = 4, update="auto", *,
@@ -403,6 +434,8 @@ def track(frames, block: int | None = 32, step: int | None = None, search: int =
           shift_iterations: int = 2, normalize: bool = True, outliers: str | None = "rms",
           outlier_factor: float = 0.5, outlier_floor: float = 1.0, median_threshold: float = 2.0,
           median_eps: float = 0.1, smooth: float = 0.5, min_std: float | None = None, min_score: float = 0.5,
+          refine: str | None = None, shape: str = "affine", refine_tolerance: float = 1e-3,
+          max_iterations: int = 20, min_zncc: float = 0.5,
           threads: int | None = None, out=None, resume: bool = False, overwrite: bool = False,
           progress: bool = True, callback: Callable | None = None, pattern: str | None = None,
           calibration=None) -> Track:
@@ -464,6 +497,13 @@ def track(frames, block: int | None = 32, step: int | None = None, search: int =
         levels onto its base's.
     min_std : float, optional
         Texture threshold; default 0.3 % of each base image's grey-level range.
+    refine, shape, refine_tolerance, max_iterations, min_zncc
+        IC-GN refinement, as in :func:`optistrain.match`: with ``refine="icgn"`` each frame's CSM
+        estimates (against the base, at the blocks' lattice positions there) seed an IC-GN
+        refinement against the base image, before outlier replacement and smoothing; points whose
+        refinement fails keep the CSM estimate and are ``refine_failed`` for that frame. The seed
+        gradient is the previous frame's displacement gradient since the same base (finite
+        differences of its stored displacements on the grid), so a resumed run is identical.
     out : str or Path, optional
         HDF5 results file, written and flushed frame by frame (layout: ``docs/results_file.md``).
         An existing file is never replaced unless ``overwrite=True`` (FileExistsError otherwise).
@@ -524,7 +564,7 @@ def track(frames, block: int | None = 32, step: int | None = None, search: int =
         scale = _calibration_scale(calibration, previous.image_shape if previous is not None else None, source)
     options = (block, step, search, update, every, max_displacement, min_quality, predict, scale, k, subpixel,
                fit_window, shift_iterations, normalize, outliers, outlier_factor, outlier_floor, median_threshold,
-               median_eps, smooth, min_std, min_score, roi)
+               median_eps, smooth, min_std, min_score, roi, refine, shape, refine_tolerance, max_iterations, min_zncc)
     clock = time.perf_counter()
     if previous is None:
         start = 0
@@ -566,7 +606,12 @@ def track(frames, block: int | None = 32, step: int | None = None, search: int =
                          cfg["fit_window"], cfg["shift_iterations"], 0.0, cfg["min_score"], threads)
     points, grid_shape = block_grid(shape, cfg["block"], cfg["step"])
     active = np.ones(len(points), bool) if roi is None else inside_roi(points, roi).astype(bool)
-    tracker = _Tracker(points, grid_shape, active, cfg, settings, roi)
+    rsettings = None
+    if cfg["refine"] is not None:
+        rsettings = refine_settings(cfg["block"], cfg["shape"], cfg["refine_tolerance"], cfg["max_iterations"],
+                                    0.0, cfg["min_zncc"], threads=threads)  # min_std: per base image
+        settings.shift_iterations = 0  # IC-GN supersedes the image-shift refinement
+    tracker = _Tracker(points, grid_shape, active, cfg, settings, roi, refine=rsettings)
     record = {key: value for key, value in cfg.items() if key != "px_scale"}
     record["threads_note"] = "results do not depend on the thread count"
     record["calibration"] = None if calibration is None else calibration.to_dict()
