@@ -189,3 +189,16 @@ def test_dic_challenge_sample14():
     rms = np.sqrt(np.mean(err**2)) * 1e6
     assert rms <= 250, rms
     assert np.corrcoef(e.exx[keep], truth[keep])[0, 1] > 0.8  # measured 0.87
+
+
+def test_pointwise_strain_from_the_icgn_shape_function():
+    # method="shape" takes each subset's own gradient: no window. Measured: field mean within
+    # 16 µε, pointwise scatter ~500 µε (no averaging over neighbours).
+    field = synthetic.uniaxial(0.01, 0.3, center=(C, C))
+    ref, cur = synthetic.pair((SIZE, SIZE), field=field, noise=1.0, seed=2)
+    f = optistrain.match(ref, cur, block=32, step=16, search=8, refine="icgn")
+    e = optistrain.strain(f, method="shape")
+    assert e.window == 1 and e.valid.mean() > 0.9
+    assert abs(e.mean(e.exx) - 0.01) < 50e-6 and abs(e.mean(e.eyy) + 0.003) < 50e-6
+    with pytest.raises(ValueError, match="refine"):
+        optistrain.strain(optistrain.match(ref, cur, block=32, step=16, search=8), method="shape")

@@ -16,7 +16,7 @@ import numpy as np
 
 from . import _core
 
-METHODS = ("fit", "differences")
+METHODS = ("fit", "differences", "shape")
 MEASURES = {"small": _core.StrainMeasure.small, "green": _core.StrainMeasure.green, "log": _core.StrainMeasure.log}
 
 __all__ = ["StrainField", "StrainTensor", "strain", "as_frames"]
@@ -232,6 +232,22 @@ def _window(window) -> int:
     return int(window)
 
 
+def _shape_gradient(result, f: Frames) -> np.ndarray:
+    """The (T, n, 2, 2) shape-function gradient of a refined result, checked against its frames."""
+    g = getattr(result, "gradient", None)
+    if g is None:
+        raise ValueError('method="shape" needs a result with a shape-function gradient: '
+                         'match(..., refine="icgn")')
+    g = np.asarray(g, dtype=np.float64)
+    n = f.points.shape[0]
+    if g.shape[-3:] != (n, 2, 2):
+        raise ValueError(f"result.gradient must be ({n}, 2, 2) per frame, got {g.shape}")
+    g = g.reshape((-1, n, 2, 2))
+    if g.shape[0] != f.valid.shape[0]:
+        raise ValueError(f"result.gradient has {g.shape[0]} frames, u has {f.valid.shape[0]}")
+    return np.ascontiguousarray(np.where(np.isfinite(g), g, 0.0))
+
+
 def strain(result, window: int = 5, *, method: str = "fit", measure: str = "small") -> StrainField:
     """Strain field of a displacement field (method.md §8).
 
@@ -249,7 +265,10 @@ def strain(result, window: int = 5, *, method: str = "fit", measure: str = "smal
         ``"fit"``: local least-squares plane ``u = a + G (X - X_i)`` over the valid points of the
         window (common DIC practice). ``"differences"``: the paper's differences between neighbouring
         blocks (central along each grid direction, one-sided next to an invalid point or border).
-        Both ignore invalid points and are exact for homogeneous (affine) fields.
+        Both ignore invalid points and are exact for homogeneous (affine) fields. ``"shape"``: the
+        pointwise gradient of each subset's shape function (``result.gradient``, from
+        ``match(..., refine="icgn")``): no neighbourhood, no smoothing across points; ``window`` is
+        ignored.
     measure : {"small", "green", "log"}
         The measure exposed as ``exx``, ``eyy``, ``exy`` and used for ``e1``, ``e2``, ``angle`` and
         ``von_mises``. All three tensors are always available (``.small``, ``.green``, ``.log``).
@@ -265,8 +284,9 @@ def strain(result, window: int = 5, *, method: str = "fit", measure: str = "smal
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if measure not in MEASURES:
         raise ValueError(f"measure must be one of {tuple(MEASURES)}, got {measure!r}")
-    window = 3 if method == "differences" else _window(window)
+    window = 3 if method == "differences" else (1 if method == "shape" else _window(window))
     f = as_frames(result)
+    shape_gradient = _shape_gradient(result, f) if method == "shape" else None
     rows, cols = f.grid_shape
     T, n = f.valid.shape
     grad = np.empty((T, n, 2, 2))
@@ -274,7 +294,10 @@ def strain(result, window: int = 5, *, method: str = "fit", measure: str = "smal
     principal = np.empty((T, n, 4))
     valid = np.empty((T, n), dtype=bool)
     for t in range(T):
-        g, ok = _core.strain_gradient(f.points, f.u[t], f.valid[t], rows, cols, window, method == "differences")
+        if shape_gradient is not None:
+            g, ok = shape_gradient[t], f.valid[t]
+        else:
+            g, ok = _core.strain_gradient(f.points, f.u[t], f.valid[t], rows, cols, window, method == "differences")
         tens, prin, ok = _core.strain_measures(g, ok, MEASURES[measure])
         grad[t], tensors[t], principal[t], valid[t] = g, tens, prin, ok.astype(bool)
     grad[~valid] = 0.0
