@@ -198,8 +198,9 @@ class Calibration:
 
     def to_mm(self, result):
         """A copy of a displacement result (``points``, ``u`` (n, 2) or (T, n, 2)) in millimetres on
-        the specimen plane: points -> H(points), u -> H(points + u) - H(points), ``units="mm"``.
-        Pixels are taken as undistorted (frames undistorted before matching)."""
+        the specimen plane: points -> H(points), u -> H(points + u) - H(points), ``units="mm"``; a
+        shape-function ``gradient`` is carried over as ``J(x) F J(X)^-1 - I`` with J the plane map's
+        derivative. Pixels are taken as undistorted (frames undistorted before matching)."""
         if getattr(result, "units", "px") == "mm":
             raise ValueError("result is already in mm")
         points = np.asarray(result.points, dtype=np.float64)
@@ -207,8 +208,25 @@ class Calibration:
         P = self.to_plane(points)
         U = (self.to_plane((points + u).reshape(-1, 2)).reshape(u.shape) - P)
         if dataclasses.is_dataclass(result):
-            return dataclasses.replace(result, points=P, u=U, units="mm")
+            extra = {}
+            gradient = getattr(result, "gradient", None)
+            if gradient is not None:  # F_mm = J(x) F J(X)^-1, J = d(plane)/d(pixel)
+                eye = np.eye(2)
+                F = eye + np.asarray(gradient, dtype=np.float64).reshape(u.shape[:-1] + (2, 2))
+                J0 = self._plane_jacobian(points)
+                J1 = self._plane_jacobian((points + u).reshape(-1, 2)).reshape(F.shape)
+                extra["gradient"] = J1 @ F @ np.linalg.inv(J0) - eye
+            return dataclasses.replace(result, points=P, u=U, units="mm", **extra)
         raise TypeError(f"to_mm needs a dataclass result (Field or a tracking result), got {type(result).__name__}")
+
+    def _plane_jacobian(self, pixels: np.ndarray) -> np.ndarray:
+        """(n, 2, 2) derivative of :meth:`to_plane` at (undistorted) pixel positions, mm/px: for
+        the homography q = (H p)[:2] / (H p)[2], dq_i/dp_j = (H[i, j] - q_i H[2, j]) / (H p)[2]."""
+        pts = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+        H = self.homography
+        h = np.column_stack([pts, np.ones(len(pts))]) @ H.T
+        q = h[:, :2] / h[:, 2:3]
+        return (H[None, :2, :2] - q[:, :, None] * H[None, 2:3, :2]) / h[:, 2, None, None]
 
     # ---------------------------------------------------------------- storage
     def to_dict(self) -> dict:

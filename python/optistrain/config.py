@@ -83,11 +83,21 @@ OPTIONS: tuple[Option, ...] = (
            "displacement since the base that triggers an update (px, or mm with a calibration scale)", minimum=0),
     Option("smooth", "float", 0.5, "Gaussian smoothing of each displacement field, sigma in grid units (0: off)",
            minimum=0),
+    Option("refine", "str", "none",
+           "sub-pixel refinement after the CSM match: 'none' (the paper's method) or 'icgn' (inverse-compositional "
+           "Gauss-Newton with a shape function; most accurate, and gives the pointwise strain of strain_method='shape')",
+           choices=("none", "icgn")),
+    Option("shape", "str", "affine", "IC-GN shape function (with refine = 'icgn')", choices=("affine", "quadratic")),
+    Option("prefilter", "float", 0.0, "Gaussian blur of every frame before matching, sigma in px (0: off; 0.5-1.5 "
+           "for very noisy images)", minimum=0),
     Option("calibration", "path", None, "calibration JSON written by 'optistrain calibrate' (undistortion and mm)"),
     Option("scale", "float", None, "mm per pixel when there is no calibration file (a known uniform scale)",
            minimum=0),
     Option("strain_window", "int", 5, "strain window: grid points per side of the local plane fit", minimum=3,
            odd=True),
+    Option("strain_method", "str", "fit",
+           "strain from a local plane fit of the displacements ('fit'), the paper's differences ('differences'), or "
+           "each subset's IC-GN shape function ('shape', needs refine = 'icgn')", choices=("fit", "differences", "shape")),
     Option("strain_measure", "str", "small", "strain tensor shown in maps", choices=("small", "green", "log")),
     Option("fps", "float", None, "frame rate, frames per second (gives a time axis; videos carry their own)",
            minimum=0),
@@ -235,6 +245,10 @@ def resolve(values: dict, base: str | os.PathLike | None = None) -> dict:
         raise ConfigError("gauges: a name must not contain a comma")
     if cfg["update"] == "displacement" and cfg["max_displacement"] is None:
         raise ConfigError("update = 'displacement' needs max_displacement")
+    if cfg["strain_method"] == "shape" and cfg["refine"] != "icgn":
+        raise ConfigError("strain_method = 'shape' needs refine = 'icgn' (the IC-GN shape functions)")
+    if cfg["shape"] != "affine" and cfg["refine"] != "icgn":
+        raise ConfigError("shape only applies with refine = 'icgn'")
     if cfg["calibration"] is not None and cfg["scale"] is not None:
         raise ConfigError("give either calibration or scale, not both")
     if cfg["load"] is not None and cfg["area"] is None:
@@ -382,6 +396,8 @@ def run(cfg: dict, *, resume: bool = False, overwrite: bool = False, progress: b
             raise ConfigError(f"cannot resume {out}: the configuration differs from the stored one in {', '.join(diff)}")
     result = track(source, block=cfg["block"], step=cfg["step"], search=cfg["search"], update=update,
                    max_displacement=cfg["max_displacement"], smooth=cfg["smooth"], roi=roi,
+                   refine=None if cfg["refine"] == "none" else cfg["refine"], shape=cfg["shape"],
+                   prefilter=cfg["prefilter"],
                    calibration=calibration, threads=cfg["threads"], out=str(out), resume=resume,
                    overwrite=overwrite and not resume, progress=progress)
     with h5py.File(out, "r+") as h5:
@@ -474,7 +490,7 @@ def load_run(path) -> RunData:
     elif tr.scale is not None and np.isfinite(tr.scale):
         cal = Calibration.from_scale(tr.scale)
     result = cal.to_mm(tr) if cal is not None and cal.units == "mm" else tr
-    sf = strain(result, window=cfg["strain_window"], measure=cfg["strain_measure"])
+    sf = strain(result, window=cfg["strain_window"], measure=cfg["strain_measure"], method=cfg["strain_method"])
     readings, valid = read_gauges(cfg, result)
     time = None
     if cfg.get("fps"):

@@ -82,3 +82,23 @@ def brightness_map(ref: np.ndarray, cur: np.ndarray, roi: np.ndarray | None = No
         return 1.0, 0.0
     gain = float(r.std(dtype=np.float64)) / c_std
     return gain, float(r.mean(dtype=np.float64)) - gain * c_mean
+
+
+def prefilter(img: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian low-pass of an image before matching (``sigma`` in pixels; 0 returns `img`).
+
+    Very noisy images (low light, small grey-level range) slow IC-GN down and scatter its
+    result, because the reference gradients then carry most of the noise; a light blur of both
+    images (sigma 0.5-1.5 px) removes noise at frequencies the speckle pattern has little energy
+    at. On the dark DIC Challenge Sample 2 it lets every point converge (``bench/results/real_data.md``).
+    The border is reflected (no dark frame around the image).
+    """
+    import cv2
+
+    sigma = float(sigma)
+    if not np.isfinite(sigma) or sigma < 0:
+        raise ValueError(f"prefilter must be a finite sigma >= 0 (px), got {sigma!r}")
+    if sigma == 0:
+        return img
+    return np.ascontiguousarray(cv2.GaussianBlur(img, (0, 0), sigmaX=sigma, sigmaY=sigma,
+                                                 borderType=cv2.BORDER_REFLECT), dtype=np.float32)

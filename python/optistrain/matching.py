@@ -10,7 +10,7 @@ from . import _core
 from .field import Field
 from .filters import replace_outliers_arrays
 from .grid import block_grid, default_block, inside_roi
-from .images import as_pair, as_roi, brightness_map
+from .images import as_pair, as_roi, brightness_map, prefilter as gaussian_prefilter
 
 SUBPIXEL = {
     "gaussian": _core.Subpixel.gaussian_lm,
@@ -70,7 +70,7 @@ def _settings(ref, block, search, k, subpixel, fit_window, shift_iterations, min
     return s
 
 
-def refine_settings(block: int, shape: str = "affine", tolerance: float = 1e-3, max_iterations: int = 20,
+def refine_settings(block: int, shape: str = "affine", tolerance: float = 1e-3, max_iterations: int = 50,
                     min_std: float = 0.0, min_zncc: float = 0.5, max_shift: float = 1.0,
                     threads: int | None = None) -> _core.RefineSettings:
     """Validated settings of the IC-GN refinement (see :func:`match` for their meaning)."""
@@ -143,7 +143,7 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
           smooth: float = 0.5, min_std: float | None = None, min_score: float = 0.5,
           seeds: int = 9, local_search: int = 2, collapse: float = 0.75,
           refine: str | None = None, shape: str = "affine", refine_tolerance: float = 1e-3,
-          max_iterations: int = 20, min_zncc: float = 0.5,
+          max_iterations: int = 50, min_zncc: float = 0.5, prefilter: float = 0.0,
           threads: int | None = None, calibration=None) -> Field:
     """Measure the displacement field between two images by block matching.
 
@@ -223,6 +223,11 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
         IC-GN iteration cap; a point not converged by then is ``refine_failed``.
     min_zncc : float
         Refined subsets whose ZNCC ends below this are ``refine_failed``.
+    prefilter : float
+        Standard deviation (pixels) of a Gaussian blur applied to both images before matching
+        (after undistortion); 0 (default) leaves them as they are. Worth 0.5-1.5 px on very noisy
+        images (see :func:`optistrain.images.prefilter`); it costs nothing in accuracy on clean
+        speckle but does not help there either.
     threads : int, optional
         OpenMP threads (default: all). Results do not depend on it.
 
@@ -240,6 +245,7 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
     ref, cur = as_pair(ref, cur)
     if calibration is not None:
         ref, cur = as_pair(calibration.undistort(ref), calibration.undistort(cur))
+    ref, cur = gaussian_prefilter(ref, prefilter), gaussian_prefilter(cur, prefilter)
     block = default_block(ref.shape) if block is None else _positive_int("block", block, 3)
     step = max(1, block // 2) if step is None else _positive_int("step", step)
     settings = _settings(ref, block, search, k, subpixel, fit_window, shift_iterations, min_std, min_score,
@@ -293,7 +299,7 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
     record = dict(block=block, step=step, search=int(search), k=float(k), subpixel=subpixel,
                   fit_window=int(fit_window), shift_iterations=int(shift_iterations), normalize=bool(normalize),
                   strategy=strategy, outliers=outliers, smooth=smooth, min_std=settings.min_std, min_score=float(min_score), roi=roi is not None, refine=refine,
-                  calibration=None if calibration is None else calibration.to_dict())
+                  prefilter=float(prefilter), calibration=None if calibration is None else calibration.to_dict())
     if refine is not None:
         record.update(shape=shape, refine_tolerance=rsettings.tolerance, max_iterations=rsettings.max_iterations,
                       min_zncc=rsettings.min_zncc)

@@ -14,6 +14,12 @@ import numpy as np
 FORMAT = "optistrain.track"
 FORMAT_VERSION = 1
 _PER_FRAME = ("u", "score", "status", "base", "updated", "frame_name", "timestamp")
+_OPTIONAL_PER_FRAME = ("gradient",)  # only in refine="icgn" runs
+
+
+def _per_frame(h5: h5py.File) -> tuple[str, ...]:
+    """The per-frame datasets this file has."""
+    return _PER_FRAME + tuple(name for name in _OPTIONAL_PER_FRAME if name in h5)
 
 
 def exists(path) -> bool:
@@ -35,8 +41,9 @@ class Writer:
 
     @classmethod
     def create(cls, path, *, points, grid_shape, image_shape, active, settings: dict, scale, source: str,
-               version: str, length: int | None, overwrite: bool = False) -> Writer:
-        """Start a new file at `path` (FileExistsError if one is there, unless `overwrite`)."""
+               version: str, length: int | None, overwrite: bool = False, gradient: bool = False) -> Writer:
+        """Start a new file at `path` (FileExistsError if one is there, unless `overwrite`); with
+        `gradient`, a per-frame (T, n, 2, 2) displacement-gradient dataset too."""
         path = os.fspath(path)
         if os.path.exists(path) and not overwrite:
             raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
@@ -65,6 +72,10 @@ class Writer:
         h5.create_dataset("frame_name", shape=(0,), maxshape=(None,), chunks=(256,),
                           dtype=h5py.string_dtype())
         h5.create_dataset("timestamp", shape=(0,), maxshape=(None,), chunks=(256,), dtype=np.float64)
+        if gradient:
+            h5.create_dataset("gradient", shape=(0, n, 2, 2), maxshape=(None, n, 2, 2), chunks=(1, n, 2, 2),
+                              dtype=np.float64)
+            h5["gradient"].attrs["units"] = "1"
         for name, unit in (("points", "px"), ("u", "px"), ("score", "CSM"), ("timestamp", "s")):
             h5[name].attrs["units"] = unit
         a["frames"] = 0  # written last, after each frame's data: the count of complete frames
@@ -77,18 +88,22 @@ class Writer:
         h5 = h5py.File(os.fspath(path), "r+")
         _check_format(h5, path)
         frames = int(h5.attrs["frames"])
-        for name in _PER_FRAME:
+        for name in _per_frame(h5):
             h5[name].resize(frames, axis=0)
         h5.attrs["complete"] = False
         h5.flush()
         return cls(h5)
 
-    def append(self, u, score, status, base, updated, name: str, timestamp: float) -> None:
+    def append(self, u, score, status, base, updated, name: str, timestamp: float, gradient=None) -> None:
         """Write one frame and flush; the frame counts only once ``frames`` is updated (last)."""
         t = self.frames
         h5 = self.h5
-        for key in _PER_FRAME:
+        if ("gradient" in h5) != (gradient is not None):
+            raise ValueError("gradient must be given exactly when the file has a gradient dataset")
+        for key in _per_frame(h5):
             h5[key].resize(t + 1, axis=0)
+        if gradient is not None:
+            h5["gradient"][t] = gradient
         h5["u"][t] = u
         h5["score"][t] = score
         h5["status"][t] = status
@@ -128,7 +143,7 @@ def read_track(h5: h5py.File, complete: bool | None = None):
 
     _check_format(h5, h5.filename)
     a = h5.attrs
-    frames = min([int(a["frames"])] + [h5[name].shape[0] for name in _PER_FRAME])
+    frames = min([int(a["frames"])] + [h5[name].shape[0] for name in _per_frame(h5)])
     scale = float(a["scale_mm_per_px"])
     names = [v.decode() if isinstance(v, bytes) else str(v) for v in h5["frame_name"][:frames]]
     return Track(points=h5["points"][...], u=h5["u"][:frames], score=h5["score"][:frames],
@@ -137,7 +152,8 @@ def read_track(h5: h5py.File, complete: bool | None = None):
                  image_shape=tuple(int(v) for v in a["image_shape"]), active=h5["active"][...].astype(bool),
                  settings=json.loads(a["settings"]), units=str(a["units"]),
                  scale=None if np.isnan(scale) else scale, version=str(a["library_version"]),
-                 complete=bool(a["complete"]) if complete is None else complete)
+                 complete=bool(a["complete"]) if complete is None else complete,
+                 gradient=h5["gradient"][:frames] if "gradient" in h5 else None)
 
 
 def load(path):

@@ -36,7 +36,7 @@ from .field import Field
 from .filters import replace_outliers_arrays
 from .frames import FrameError, read_frames
 from .grid import block_grid, default_block, inside_roi
-from .images import as_image, as_roi, brightness_map
+from .images import as_image, as_roi, brightness_map, prefilter as gaussian_prefilter
 from .matching import OUTLIERS, REFINE, _finite, _positive_int, _settings, default_min_std, refine_icgn, refine_settings
 from .status import Status, is_valid
 
@@ -88,6 +88,13 @@ class Track:
         False for a run that stopped before the end of its sequence (interrupted, or an error).
     timing : dict
         Seconds spent reading frames, matching and writing the results file (this process only).
+    gradient : (T, n, 2, 2) float64 or None
+        With ``refine="icgn"``: the total displacement gradient since frame 0,
+        ``[[dux/dX, dux/dY], [duy/dX, duy/dY]]`` with respect to frame-0 positions (dimensionless),
+        composed from each frame's IC-GN shape function against its base and the base's own
+        gradient (``F = (I + G_base->t) F_0->base``). Where a point was not refined in a frame
+        (see `status`) it holds the finite-difference gradient of the final field there. ``None``
+        without refinement. ``strain(track, method="shape")`` uses it.
     """
 
     points: np.ndarray
@@ -107,6 +114,7 @@ class Track:
     version: str = ""
     complete: bool = True
     timing: dict = dataclass_field(default_factory=dict)
+    gradient: np.ndarray | None = None
 
     @property
     def valid(self) -> np.ndarray:
@@ -124,7 +132,8 @@ class Track:
     def field(self, t: int) -> Field:
         """The displacement field of frame `t` (total displacement since frame 0)."""
         return Field(points=self.points, u=self.u[t], score=self.score[t], status=self.status[t],
-                     grid_shape=self.grid_shape, settings=dict(self.settings), units=self.units)
+                     grid_shape=self.grid_shape, settings=dict(self.settings), units=self.units,
+                     gradient=None if self.gradient is None else self.gradient[t])
 
     def __repr__(self) -> str:
         rows, cols = self.grid_shape
@@ -240,6 +249,8 @@ class _State:
     base_quality: float | None    # quality of the first frame matched against this base
     u_prev: np.ndarray
     u_prev2: np.ndarray | None
+    base_gradient: np.ndarray | None = None  # (n, 2, 2) total gradient of the base frame (IC-GN runs)
+    gradient_prev: np.ndarray | None = None  # (n, 2, 2) total gradient of the previous frame
 
 
 def _quality(score: np.ndarray, status: np.ndarray) -> float:
@@ -262,7 +273,7 @@ class _Tracker:
 
     # -- base images --------------------------------------------------------------------------
     def set_base(self, index: int, image: np.ndarray, u: np.ndarray, u_prev2: np.ndarray | None,
-                 base_quality: float | None = None) -> None:
+                 base_quality: float | None = None, gradient: np.ndarray | None = None) -> None:
         block = self.cfg["block"]
         position = self.points + u
         centres = _lattice(position, block)
@@ -270,22 +281,24 @@ class _Tracker:
         self.state = _State(base_index=index, base_image=image, base_u=u.copy(), centres=centres,
                             frac=position - centres,
                             min_std=default_min_std(image) if min_std is None else float(min_std),
-                            base_quality=base_quality, u_prev=u.copy(), u_prev2=u_prev2)
+                            base_quality=base_quality, u_prev=u.copy(), u_prev2=u_prev2,
+                            base_gradient=gradient, gradient_prev=gradient)
 
     def first_frame(self, image: np.ndarray):
         """Frame 0: its own base; statuses from matching it against itself, u = 0 exactly."""
         n = len(self.points)
         zero = np.zeros((n, 2))
-        self.set_base(0, image, zero, None)
+        self.set_base(0, image, zero, None, gradient=np.zeros((n, 2, 2)) if self.refine is not None else None)
         self.settings.min_std = self.state.min_std
         self.settings.gain, self.settings.offset = 1.0, 0.0
         _, score, status = _core.match_points(image, image, self.state.centres, None, self.active_u8, self.settings)
         status = np.where(np.isin(status, (int(Status.low_texture), int(Status.outside))), status,
                           np.uint8(Status.ok)).astype(np.uint8)
-        return zero, score, status, False
+        return zero, score, status, False, self.state.base_gradient
 
     def step(self, t: int, image: np.ndarray):
-        """Match frame t; returns (u, score, status, updated) and advances the state."""
+        """Match frame t; returns (u, score, status, updated, gradient) and advances the state
+        (gradient: the total IC-GN gradient, None without refinement)."""
         st, cfg = self.state, self.cfg
         pred = st.u_prev.copy()
         if cfg["predict"] == "velocity" and st.u_prev2 is not None:
@@ -299,8 +312,10 @@ class _Tracker:
         else:
             s.gain, s.offset = 1.0, 0.0
         d, score, status = _core.match_points(st.base_image, image, st.centres, search_centres, self.active_u8, s)
+        grad_b = None
         if self.refine is not None:
-            self.refine_step(image, d, status)
+            grad_b = self.refine_step(image, d, status)
+            refined = status == int(Status.ok)
         if cfg["outliers"] is not None:
             replace_outliers_arrays(d, status, self.grid_shape, cfg["outliers"], factor=cfg["outlier_factor"],
                                     floor=cfg["outlier_floor"], threshold=cfg["median_threshold"],
@@ -312,30 +327,49 @@ class _Tracker:
         if self.fraction_gradient:
             d += _gradient_correction(d, st.centres + st.frac, st.frac, self.grid_shape)
         u = st.base_u + d
+        gradient = None
+        if grad_b is not None:
+            gradient = self.total_gradient(d, grad_b, refined & (status == int(Status.ok)))
         quality = _quality(score, status)
         if st.base_quality is None:
             st.base_quality = quality
         updated = self.decide(t, u, valid, quality)
         if updated:
-            self.set_base(t, image, u, st.u_prev)
+            self.set_base(t, image, u, st.u_prev, gradient=gradient)
         else:
             st.u_prev2, st.u_prev = st.u_prev, u
-        return u, score, status, updated
+            st.gradient_prev = gradient
+        return u, score, status, updated, gradient
+
+    def total_gradient(self, d: np.ndarray, grad_b: np.ndarray, refined: np.ndarray) -> np.ndarray:
+        """Total gradient since frame 0 from the gradient since the base: F = (I + G_b) F_base.
+
+        Points not refined (or replaced afterwards) take the finite-difference gradient of the final
+        displacement field since the base (zero on a grid of a single row or column)."""
+        st = self.state
+        rows, cols = self.grid_shape
+        grad = grad_b.copy()
+        if not refined.all():
+            fd = (_grid_gradient(d, st.centres + st.frac, self.grid_shape) if rows >= 2 and cols >= 2
+                  else np.zeros_like(grad))
+            grad[~refined] = fd[~refined]
+        eye = np.eye(2)
+        return (eye + grad) @ (eye + st.base_gradient) - eye
 
     def refine_step(self, image: np.ndarray, d: np.ndarray, status: np.ndarray) -> None:
         """IC-GN refinement of the CSM displacements d of the lattice blocks against the base, in place.
 
-        The shape parameters carry over from the previous frame: its displacement since the same base
-        (zero right after an update) seeds the gradient by finite differences on the grid, so the seed
-        depends on stored results only and a resumed run is identical.
+        The shape parameters carry over from the previous frame: its gradient since the same base,
+        ``(I + G_prev)(I + G_base)^-1 - I`` from the stored total gradients (zero right after an
+        update), seeds each subset's shape, so the seed depends on stored results only and a resumed
+        run is identical. Returns the (n, 2, 2) gradient since the base (the seed where not refined).
         """
         st = self.state
-        seed = None
-        rows, cols = self.grid_shape
-        if rows >= 2 and cols >= 2:
-            seed = _grid_gradient(st.u_prev - st.base_u, st.centres + st.frac, self.grid_shape)
+        eye = np.eye(2)
+        seed = (eye + st.gradient_prev) @ np.linalg.inv(eye + st.base_gradient) - eye
         self.refine.min_std = st.min_std
-        refine_icgn(st.base_image, image, st.centres, d, status, self.refine, gradient=seed)
+        grad, _, _, _ = refine_icgn(st.base_image, image, st.centres, d, status, self.refine, gradient=seed)
+        return grad
 
     def restore(self, previous: Track, base_index: int, base_image: np.ndarray) -> None:
         """Rebuild the tracker state after frame len(previous) - 1 from the stored results."""
@@ -344,11 +378,17 @@ class _Tracker:
         T = len(previous)
         u_b = previous.u[base_index]
         u_prev2_at_base = previous.u[base_index - 1] if base_index >= 1 else None
-        self.set_base(base_index, base_image, u_b, u_prev2_at_base, base_quality(previous, base_index))
+        g = previous.gradient
+        if self.refine is not None and g is None:
+            raise ValueError("the stored run has no IC-GN gradient to resume a refine='icgn' run from")
+        self.set_base(base_index, base_image, u_b, u_prev2_at_base, base_quality(previous, base_index),
+                      gradient=None if self.refine is None else g[base_index].copy())
         st = self.state
         if T - 1 > base_index:
             st.u_prev = previous.u[T - 1].copy()
             st.u_prev2 = previous.u[T - 2].copy()
+            if self.refine is not None:
+                st.gradient_prev = g[T - 1].copy()
 
 
     def decide(self, t: int, u: np.ndarray, valid: np.ndarray, quality: float) -> bool:
@@ -393,7 +433,7 @@ def _calibration_scale(calibration, shape, source) -> float:
 def _config(shape, block, step, search, update, every, max_displacement, min_quality, predict, scale, k, subpixel,
             fit_window, shift_iterations, normalize, outliers, outlier_factor, outlier_floor, median_threshold,
             median_eps, smooth, min_std, min_score, roi, refine=None, shape_function="affine", refine_tolerance=1e-3,
-            max_iterations=20, min_zncc=0.5) -> dict:
+            max_iterations=50, min_zncc=0.5, prefilter=0.0) -> dict:
     block = default_block(shape) if block is None else _positive_int("block", block, 3)
     step = max(1, block // 2) if step is None else _positive_int("step", step)
     if isinstance(update, (int, np.integer)) and not isinstance(update, bool):
@@ -425,7 +465,8 @@ def _config(shape, block, step, search, update, every, max_displacement, min_qua
         outliers=outliers, outlier_factor=float(outlier_factor), outlier_floor=float(outlier_floor),
         median_threshold=float(median_threshold), median_eps=float(median_eps),
         smooth=_finite("smooth", smooth, 0.0), min_std=None if min_std is None else _finite("min_std", min_std, 0.0),
-        min_score=_finite("min_score", min_score), roi=roi is not None, refine=refine, **icgn)
+        min_score=_finite("min_score", min_score), roi=roi is not None, refine=refine,
+        prefilter=_finite("prefilter", prefilter, 0.0), **icgn)
 
 
 def track(frames, block: int | None = 32, step: int | None = None, search: int = 4, update="auto", *,
@@ -435,7 +476,7 @@ def track(frames, block: int | None = 32, step: int | None = None, search: int =
           outlier_factor: float = 0.5, outlier_floor: float = 1.0, median_threshold: float = 2.0,
           median_eps: float = 0.1, smooth: float = 0.5, min_std: float | None = None, min_score: float = 0.5,
           refine: str | None = None, shape: str = "affine", refine_tolerance: float = 1e-3,
-          max_iterations: int = 20, min_zncc: float = 0.5,
+          max_iterations: int = 50, min_zncc: float = 0.5, prefilter: float = 0.0,
           threads: int | None = None, out=None, resume: bool = False, overwrite: bool = False,
           progress: bool = True, callback: Callable | None = None, pattern: str | None = None,
           calibration=None) -> Track:
@@ -501,9 +542,15 @@ def track(frames, block: int | None = 32, step: int | None = None, search: int =
         IC-GN refinement, as in :func:`optistrain.match`: with ``refine="icgn"`` each frame's CSM
         estimates (against the base, at the blocks' lattice positions there) seed an IC-GN
         refinement against the base image, before outlier replacement and smoothing; points whose
-        refinement fails keep the CSM estimate and are ``refine_failed`` for that frame. The seed
-        gradient is the previous frame's displacement gradient since the same base (finite
-        differences of its stored displacements on the grid), so a resumed run is identical.
+        refinement fails keep the CSM estimate and are ``refine_failed`` for that frame. Each
+        subset's shape is seeded with the previous frame's gradient since the same base (from the
+        stored total gradients, so a resumed run is identical). After a base update the subsets are
+        square in the new base again, at the points' current positions, so the strain since the
+        base stays small and the match stays locked however large the total strain; the total
+        gradient (``Track.gradient``) is composed across updates.
+    prefilter : float
+        Gaussian blur sigma (pixels) applied to every frame after undistortion, as in
+        :func:`optistrain.match` (0: off).
     out : str or Path, optional
         HDF5 results file, written and flushed frame by frame (layout: ``docs/results_file.md``).
         An existing file is never replaced unless ``overwrite=True`` (FileExistsError otherwise).
@@ -529,7 +576,8 @@ def track(frames, block: int | None = 32, step: int | None = None, search: int =
     Returns
     -------
     Track
-        Reference points, per-frame total displacement (pixels), score, status and base indices.
+        Reference points, per-frame total displacement (pixels), score, status and base indices;
+        with ``refine="icgn"`` also the total displacement gradient per frame.
 
     Raises
     ------
@@ -551,10 +599,12 @@ def track(frames, block: int | None = 32, step: int | None = None, search: int =
     source = read_frames(frames, pattern)
     length = source.length()
 
+    blur = _finite("prefilter", prefilter, 0.0)
+
     def prepare(frame, what: str) -> np.ndarray:
         if calibration is not None:
             frame = calibration.undistort(frame)
-        return as_image(frame, what)
+        return gaussian_prefilter(as_image(frame, what), blur)
 
     timing = {"read": 0.0, "match": 0.0, "write": 0.0}
     previous = results.load(out) if (resume and results.exists(out)) else None
@@ -564,7 +614,8 @@ def track(frames, block: int | None = 32, step: int | None = None, search: int =
         scale = _calibration_scale(calibration, previous.image_shape if previous is not None else None, source)
     options = (block, step, search, update, every, max_displacement, min_quality, predict, scale, k, subpixel,
                fit_window, shift_iterations, normalize, outliers, outlier_factor, outlier_floor, median_threshold,
-               median_eps, smooth, min_std, min_score, roi, refine, shape, refine_tolerance, max_iterations, min_zncc)
+               median_eps, smooth, min_std, min_score, roi, refine, shape, refine_tolerance, max_iterations, min_zncc,
+               prefilter)
     clock = time.perf_counter()
     if previous is None:
         start = 0
@@ -616,7 +667,9 @@ def track(frames, block: int | None = 32, step: int | None = None, search: int =
     record["threads_note"] = "results do not depend on the thread count"
     record["calibration"] = None if calibration is None else calibration.to_dict()
 
-    store = {"u": [], "score": [], "status": [], "base": [], "updated": [], "names": [], "timestamps": []}
+    store = {"u": [], "score": [], "status": [], "base": [], "updated": [], "names": [], "timestamps": [],
+             "gradient": []}
+    with_gradient = cfg["refine"] is not None
     writer = None
 
     keep = out is None  # with a results file, frames go to the file only: memory stays flat
@@ -633,19 +686,21 @@ def track(frames, block: int | None = 32, step: int | None = None, search: int =
                      base=np.array(store["base"], dtype=np.int64), updated=np.array(store["updated"], dtype=bool),
                      names=list(store["names"]), timestamps=np.array(store["timestamps"], dtype=np.float64),
                      grid_shape=grid_shape, image_shape=tuple(shape), active=active, settings=record,
-                     scale=cfg["scale"], version=__version__, complete=complete, timing=dict(timing))
+                     scale=cfg["scale"], version=__version__, complete=complete, timing=dict(timing),
+                     gradient=np.array(store["gradient"]).reshape(-1, n, 2, 2) if with_gradient else None)
 
-    def emit(t, name, stamp, u, score, status, base_index, updated):
+    def emit(t, name, stamp, u, score, status, base_index, updated, gradient):
         if keep:
             for key, value in (("u", u), ("score", score), ("status", status), ("base", base_index),
-                               ("updated", updated), ("names", name), ("timestamps", stamp)):
+                               ("updated", updated), ("names", name), ("timestamps", stamp), ("gradient", gradient)):
                 store[key].append(value)
         if writer is not None:
             clock = time.perf_counter()
-            writer.append(u, score, status, base_index, updated, name, stamp)
+            writer.append(u, score, status, base_index, updated, name, stamp, gradient)
             timing["write"] += time.perf_counter() - clock
         if callback is not None:
-            f = Field(points=points, u=u, score=score, status=status, grid_shape=grid_shape, settings=record)
+            f = Field(points=points, u=u, score=score, status=status, grid_shape=grid_shape, settings=record,
+                      gradient=gradient)
             return callback(t, f) is not False
         return True
 
@@ -655,7 +710,7 @@ def track(frames, block: int | None = 32, step: int | None = None, search: int =
             writer = results.Writer.create(out, points=points, grid_shape=grid_shape, image_shape=shape,
                                            active=active, settings=record, scale=cfg["scale"],
                                            source=source.description, version=__version__,
-                                           length=length, overwrite=overwrite)
+                                           length=length, overwrite=overwrite, gradient=with_gradient)
         else:
             writer = results.Writer.reopen(out)
         timing["write"] += time.perf_counter() - clock
@@ -667,9 +722,9 @@ def track(frames, block: int | None = 32, step: int | None = None, search: int =
         bar = tqdm(total=length, initial=start, unit="frame", disable=not progress, desc="track")
         if previous is None:
             clock = time.perf_counter()
-            u, score, status, upd = tracker.first_frame(image0)
+            u, score, status, upd, grad = tracker.first_frame(image0)
             timing["match"] += time.perf_counter() - clock
-            keep_going = emit(0, name0, stamp0, u, score, status, 0, upd)
+            keep_going = emit(0, name0, stamp0, u, score, status, 0, upd, grad)
             bar.update(1)
             start = 1
         else:
@@ -698,11 +753,11 @@ def track(frames, block: int | None = 32, step: int | None = None, search: int =
                 timing["read"] += time.perf_counter() - clock
                 clock = time.perf_counter()
                 base_index = tracker.state.base_index
-                u, score, status, upd = tracker.step(index, image)
+                u, score, status, upd, grad = tracker.step(index, image)
                 timing["match"] += time.perf_counter() - clock
                 bar.update(1)
                 t = index + 1
-                if not emit(index, name, stamp, u, score, status, base_index, upd):
+                if not emit(index, name, stamp, u, score, status, base_index, upd, grad):
                     complete = length is not None and t >= length
                     break
         else:

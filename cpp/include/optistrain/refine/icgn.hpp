@@ -39,7 +39,7 @@ struct Settings {
   int block = 32;               // subset side N, pixels (N x N pixels around each centre)
   Shape shape = Shape::affine;
   double tolerance = 1e-3;      // px: stop when the update moves no subset corner by more than this
-  int max_iterations = 20;
+  int max_iterations = 50;
   double min_std = 0.0;         // reference subsets with grey-level std <= this are low_texture
   double max_shift = 1.0;       // px: a result farther than this from the seed displacement diverged
   double max_gradient = 0.5;    // |du_i/dX_j| above this diverged
