@@ -190,6 +190,8 @@ def main() -> int:
                     help="interpreter of a virtual environment with pyvale installed")
     ap.add_argument("--quick", action="store_true", help="6 sweep shifts instead of 11")
     ap.add_argument("--keep", action="store_true", help="keep the temporary image/result folder")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="threads for both tools (optistrain threads=, pyvale num_threads=); default all CPUs")
     ap.add_argument("--repeats", type=int, default=3, help="timed runs per pair and tool; the minimum is reported")
     ap.add_argument("--worker", metavar="MANIFEST", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -235,14 +237,14 @@ def main() -> int:
                 for _ in range(args.repeats):
                     t0 = time.perf_counter()
                     f = optistrain.match(a, b, block=v["block"], step=16, search=search, refine="icgn",
-                                         outliers=None, smooth=0)
+                                         outliers=None, smooth=0, threads=args.threads)
                     walls.append(time.perf_counter() - t0)
                 wall = min(walls)
                 pts = f.points[f.valid]
                 tallies[ci][k].add(f.u[f.valid] - synthetic.truth(field, pts), interior(field, pts, shape),
                                    wall, len(f.points))
             for k, s in PYVALE_CONFIGS.items():
-                jobs.append(dict(ref=str(rp), cur=str(cp), shape=list(shape), settings={**PYVALE_COMMON, **s},
+                jobs.append(dict(ref=str(rp), cur=str(cp), shape=list(shape), settings={**PYVALE_COMMON, **s, "num_threads": args.threads},
                                  outdir=str(tmp / f"out_c{ci}p{pi}_{len(jobs)}"), repeats=args.repeats,
                                  result=str(tmp / f"res_c{ci}p{pi}_{len(jobs)}.npz"), key=k, ci=ci, pi=pi))
     manifest = tmp / "manifest.json"
@@ -284,7 +286,7 @@ def main() -> int:
         print(f"  {k}: {s}")
     print(f"wall (s): sum over the case's pairs of the fastest of {args.repeats} runs per pair (optistrain.match "
           f"in-process incl. CSM seed + IC-GN; pyvale dic.calculate_2d incl. reading the TIFFs and writing its CSV); "
-          f"both on all {os.cpu_count()} CPUs")
+          f"threads per tool: {args.threads or f'all {os.cpu_count()} CPUs'}")
     print(f"pyvale worker process wall time (interpreter start + import + all cases): {worker_wall:.1f} s")
     for which in ("interior", "own"):
         print()

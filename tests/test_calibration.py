@@ -108,3 +108,30 @@ def test_match_with_calibration_undistorts_first():
     assert np.sqrt(np.mean(np.sum(err_fixed ** 2, axis=1))) < 0.03
     assert np.sqrt(np.mean(np.sum(err_raw ** 2, axis=1))) > 0.1  # the lens really matters here
     assert fixed.settings["calibration"]["camera_matrix"][0][0] == 400.0
+
+
+def test_to_mm_carries_the_shape_gradient_through_a_perspective_plane():
+    """to_mm maps an IC-GN gradient F to J(x) F J(X)^-1: checked against central differences of the
+    mapped motion X -> H(X + u(X)) for an affine pixel field under a tilted-plane homography."""
+    from optistrain.field import Field
+
+    c = optistrain.Calibration()
+    c.homography = np.array([[0.05, 0.002, 1.0], [0.001, 0.049, 2.0], [2e-5, 3e-5, 1.0]])
+    G = np.array([[0.01, 0.003], [-0.002, -0.004]])
+    X = np.array([[100.0, 200.0], [350.0, 40.0], [10.0, 480.0]])
+    u = X @ G.T + (1.5, -0.7)
+    f = Field(points=X, u=u, score=np.ones(3), status=np.zeros(3, np.uint8), grid_shape=(1, 3),
+              gradient=np.repeat(G[None], 3, axis=0))
+    mm = c.to_mm(f)
+    h = 1e-3
+    for i, x in enumerate(X):
+        dQ, dP = np.zeros((2, 2)), np.zeros((2, 2))
+        for j in range(2):
+            e = np.zeros(2)
+            e[j] = h
+            q = [c.to_plane([(x + s * e) + G @ (x + s * e) + (1.5, -0.7)])[0] for s in (1, -1)]
+            p = [c.to_plane([x + s * e])[0] for s in (1, -1)]
+            dQ[:, j], dP[:, j] = (q[0] - q[1]) / (2 * h), (p[0] - p[1]) / (2 * h)
+        np.testing.assert_allclose(mm.gradient[i], dQ @ np.linalg.inv(dP) - np.eye(2), atol=1e-8)
+    # a pure scale leaves a gradient unchanged
+    np.testing.assert_allclose(optistrain.Calibration.from_scale(0.02).to_mm(f).gradient, f.gradient, atol=1e-15)

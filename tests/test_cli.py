@@ -76,6 +76,22 @@ def test_run_from_toml(frames, tmp_path, capsys):
     assert abs(reading - 4 * 2500) < 1000  # µε: the plumbing, not the accuracy (16 px blocks, 5 frames)
 
 
+def test_run_with_icgn_and_shape_strain(frames, tmp_path, capsys):
+    """refine/strain_method from flags: the run stores the IC-GN gradient and its strain is the
+    pointwise shape-function strain (exact mean 0.0025 per frame here)."""
+    out = tmp_path / "icgn.h5"
+    code, _, err = run_cli(capsys, "run", "--images", frames, "--block", 32, "--step", 16, "--search", 3,
+                           "--refine", "icgn", "--strain-method", "shape", "--prefilter", 0.5, "--out", out, "--quiet")
+    assert code == 0, err
+    t = optistrain.load(out)
+    assert t.gradient.shape == (5, len(t.points), 2, 2)
+    assert t.settings["refine"] == "icgn" and t.settings["prefilter"] == 0.5
+    data = config.load_run(out)
+    assert data.strain.method == "shape"
+    exx = [data.strain.mean(data.strain.exx)[k] for k in range(5)]
+    np.testing.assert_allclose(exx, 0.0025 * np.arange(5), atol=2e-4)
+
+
 def test_python_m_entry_point(frames, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "optistrain", "run", "--images", str(tmp_path / "nowhere")],
                           capture_output=True, text=True, timeout=300)

@@ -149,3 +149,29 @@ def test_bspline_interpolates_the_samples_and_their_slope():
     ramp = (2.0 * xx - 0.5 * yy + 7).astype(np.float32)
     v, gx, gy = _core.BSplineImage(ramp).value_gradient(20.3, 11.7)
     assert (v, gx, gy) == pytest.approx((2 * 20.3 - 0.5 * 11.7 + 7, 2.0, -0.5), abs=1e-3)
+
+
+def test_prefilter_on_noisy_low_contrast_images():
+    """A dark, low-contrast pair (40 GL speckle contrast, noise 4 GL in both images, like DIC
+    Challenge Sample 2): raw IC-GN needs ~20 iterations and scatters more than the CSM seed, because
+    the noise dominates the reference gradients; a sigma = 1 px prefilter makes it converge in ~5
+    and cuts the error (measured 0.169 -> 0.108 px RMS, CSM 0.133; the noise floor is ~0.1 px)."""
+    field = synthetic.Translation(0.35, -0.2)
+    ref, cur = synthetic.pair((320, 320), field=field, noise=4.0, seed=4, background=5, contrast=40)
+    runs = {}
+    for pf in (0.0, 1.0):
+        f = optistrain.match(ref, cur, search=4, prefilter=pf, **RAW)
+        runs[pf] = (f, rms(f.u[f.valid] - synthetic.truth(field, f.points[f.valid])))
+    (raw, e_raw), (pre, e_pre) = runs[0.0], runs[1.0]
+    assert pre.valid.all() and pre.settings["prefilter"] == 1.0
+    assert np.median(pre.iterations) <= 8 < np.median(raw.iterations)
+    assert e_pre < 0.75 * e_raw and e_pre < 0.13
+
+
+@pytest.mark.parametrize("bad", [-0.5, float("nan"), float("inf")])
+def test_prefilter_rejects_impossible_sigmas(bad):
+    ref, cur = synthetic.pair((96, 96), noise=1.0, seed=1)
+    with pytest.raises(ValueError, match="prefilter"):
+        optistrain.match(ref, cur, block=32, step=16, search=2, prefilter=bad)
+    with pytest.raises(ValueError, match="prefilter"):
+        optistrain.track([ref, cur], block=32, step=16, search=2, prefilter=bad, progress=False)

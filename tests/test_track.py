@@ -204,5 +204,32 @@ def test_refine_icgn_sequence(tmp_path):
         optistrain.track(frames, out=out, resume=True, **{**opts, "shape": "quadratic"})
     resumed = optistrain.track(frames, out=out, resume=True, **opts)
     assert resumed.complete
-    for name in ("u", "score", "status", "base", "updated"):
+    for name in ("u", "score", "status", "base", "updated", "gradient"):
         np.testing.assert_array_equal(getattr(resumed, name), getattr(whole, name), err_msg=name)
+    np.testing.assert_array_equal(optistrain.load(out).gradient, whole.gradient)
+
+
+@pytest.mark.parametrize("update", ["first", 4])
+def test_refined_track_gradient_and_shape_strain(update):
+    """Track.gradient: the total shape-function gradient since frame 0, composed across base updates,
+    against the exact uniaxial field (2 % x, Poisson 0.3, plus translation)."""
+    fields = [synthetic.uniaxial(0.02 * k / 11, 0.3, center=CENTRE, translation=(3.0 * k / 11, 4.0 * k / 11))
+              for k in range(12)]
+    frames = list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=3))
+    t = optistrain.track(frames, block=32, step=16, search=4, update=update, refine="icgn", progress=False)
+    assert t.gradient.shape == (12, len(t.points), 2, 2) and np.isfinite(t.gradient).all()
+    assert not t.gradient[0].any()
+    assert (update == "first") == (t.updated.sum() == 0)
+    for k in (5, 11):
+        exact = np.array([[0.02 * k / 11, 0.0], [0.0, -0.006 * k / 11]])
+        g = t.gradient[k][t.valid[k]]
+        # measured: field mean within 1.2e-4, pointwise RMS 4.4-5.5e-4 (32 px subsets, noise 1 GL)
+        np.testing.assert_allclose(g.mean(axis=0), exact, atol=2.5e-4)
+        assert np.sqrt(np.mean((g - exact) ** 2)) < 1e-3
+    sf = optistrain.strain(t, method="shape")
+    assert sf.mean(sf.exx)[-1] == pytest.approx(0.02, abs=2.5e-4)
+    assert t.field(11).gradient is t.gradient[11] or np.array_equal(t.field(11).gradient, t.gradient[11])
+    plain = optistrain.track(frames[:3], block=32, step=16, search=4, progress=False)
+    assert plain.gradient is None
+    with pytest.raises(ValueError, match="shape-function gradient"):
+        optistrain.strain(plain, method="shape")
