@@ -46,7 +46,8 @@ from optistrain.grid import DEFAULT_MARGIN
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 OUT = Path(__file__).resolve().parent / "results" / "real_data.md"
-METHODS = {"CSM": None, "IC-GN": "icgn"}
+METHODS = {"CSM": dict(refine=None), "IC-GN": dict(refine="icgn"),
+           "IC-GN pf1": dict(refine="icgn", prefilter=1.0)}
 RAW = dict(outliers=None, smooth=0.0)
 DEFAULTS = dict(outliers="rms", smooth=0.5)
 
@@ -84,9 +85,9 @@ def failures(field) -> str:
     return ", ".join(f"{name} {n}" for name, n in bad.items()) or "-"
 
 
-def translation_stats(ref, cur, u_true, v_true, refine, post):
+def translation_stats(ref, cur, u_true, v_true, method, post):
     """(n valid, bias (ux, uy), std (ux, uy), failures) of one match against a uniform translation."""
-    f = optistrain.match(ref, cur, block=32, step=16, search=8, refine=refine, **post)
+    f = optistrain.match(ref, cur, block=32, step=16, search=8, **method, **post)
     err = f.u[f.valid] - np.array([u_true, v_true])
     return len(err), err.mean(axis=0), err.std(axis=0), failures(f)
 
@@ -101,10 +102,10 @@ def translation_table(title: str, series) -> list[str]:
     for name, rp, cp, ut, vt in series:
         ref = cache.setdefault(rp, load(rp))
         cur = load(cp)
-        for label, refine in METHODS.items():
+        for label, method in METHODS.items():
             cells = [name, f"{ut:+.2f}, {vt:+.2f}", label]
             for post in (RAW, DEFAULTS):
-                n, b, s, bad = translation_stats(ref, cur, ut, vt, refine, post)
+                n, b, s, bad = translation_stats(ref, cur, ut, vt, method, post)
                 cells += [str(n), f"{b[0]:+.4f}", f"{b[1]:+.4f}", f"{s[0]:.4f}", f"{s[1]:.4f}"]
                 bad_raw = bad if post is RAW else bad_raw
             cells.append(bad_raw)
@@ -147,13 +148,13 @@ def aligned_crop(length: int, targets: np.ndarray, block: int, step: int) -> tup
     return best
 
 
-def gold_comparison(ref, cur, gold, block, step, refine) -> tuple[int, np.ndarray, np.ndarray]:
+def gold_comparison(ref, cur, gold, block, step, method) -> tuple[int, np.ndarray, np.ndarray]:
     """(n, median |du|,|dv|, p95 |du|,|dv|) of optistrain vs DICe at the DICe points."""
     h, w = ref.shape
     x0, x1 = aligned_crop(w, np.unique(gold[:, 0]), block, step)
     y0, y1 = aligned_crop(h, np.unique(gold[:, 1]), block, step)
     f = optistrain.match(ref[y0:y1, x0:x1], cur[y0:y1, x0:x1], block=block, step=step, search=16,
-                         refine=refine, **RAW)
+                         **method, **RAW)
     pts = f.points + [x0, y0]
     index = {(round(x), round(y)): i for i, (x, y) in enumerate(pts)}
     rows = np.array([index[(int(x), int(y))] for x, y in gold[:, :2]])
@@ -172,8 +173,8 @@ def gold_table(frames, blocks=(27, 33), step=35) -> list[str]:
         gold = read_gold(k)
         cur = load(S12 / "images" / f"oht_cfrp_{k:02d}.tiff")
         for block in blocks:
-            for label, refine in METHODS.items():
-                n, med, p95 = gold_comparison(ref, cur, gold, block, step, refine)
+            for label, method in METHODS.items():
+                n, med, p95 = gold_comparison(ref, cur, gold, block, step, method)
                 lines.append(f"| {k:02d} | {np.abs(gold[:, 3]).max():.2f} | {block} | {label} | {n} ({len(gold)}) "
                              f"| {med[0]:.4f} | {med[1]:.4f} | {p95[0]:.4f} | {p95[1]:.4f} |")
     return lines + [""]
@@ -192,12 +193,13 @@ def main() -> None:
              f"{time.strftime('%Y-%m-%d')}. Data: `../shared/data` (see each folder's SOURCE.md).", "",
              "## Samples 1-3: known rigid translation", "",
              "`optistrain.match(ref, cur, block=32, step=16, search=8, refine=...)`. CSM = `refine=None` "
-             "(CSM + Gaussian fit + 2 image-shift iterations, the default); IC-GN = `refine=\"icgn\"` (affine). "
+             "(CSM + Gaussian fit + 2 image-shift iterations, the default); IC-GN = `refine=\"icgn\"` (affine); "
+             "IC-GN pf1 = the same on both images blurred first (`prefilter=1.0`, Gaussian sigma 1 px). "
              "**raw** = `outliers=None, smooth=0` (pointwise values); **def** = defaults "
              "(`outliers=\"rms\", smooth=0.5`). Error = measured - true, px, over valid points "
              "(n of the grid's 900 points). bias = mean, std = standard deviation. \"invalid (raw)\" counts the "
              "statuses of the raw run's invalid points (`refine_failed`: IC-GN did not converge within "
-             "20 iterations / tolerance 1e-3, or ended with ZNCC < 0.5; the CSM estimate is kept but not valid).", ""]
+             "50 iterations / tolerance 1e-3, or ended with ZNCC < 0.5; the CSM estimate is kept but not valid).", ""]
     lines += translation_table("Sample 1 (frame k vs 00, u = +0.05k, v = -0.05k)",
                                series_s12("dicc1_sample01", "trxy_s2", args.quick))
     lines += translation_table("Sample 2 (dark / low contrast; same truth as Sample 1)",

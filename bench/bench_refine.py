@@ -27,10 +27,10 @@ def rms(e):
 
 def case_errors(field, size, seeds, search, **options):
     errs = []
+    gain, offset = options.pop("gain", 1.0), options.pop("offset", 0.0)  # the lighting change of every pair
     for seed in seeds:
         ref, cur = synthetic.pair(size, field=field(seed) if callable(field) and not isinstance(
-            field, synthetic.DisplacementField) else field, noise=1.0, seed=seed,
-            gain=options.pop("gain", 1.0), offset=options.pop("offset", 0.0))
+            field, synthetic.DisplacementField) else field, noise=1.0, seed=seed, gain=gain, offset=offset)
         fld = field(seed) if callable(field) and not isinstance(field, synthetic.DisplacementField) else field
         f = optistrain.match(ref, cur, block=32, step=16, search=search, outliers=None, smooth=0, **options)
         errs.append(f.u[f.valid] - synthetic.truth(fld, f.points[f.valid]))
