@@ -233,3 +233,21 @@ def test_refined_track_gradient_and_shape_strain(update):
     assert plain.gradient is None
     with pytest.raises(ValueError, match="shape-function gradient"):
         optistrain.strain(plain, method="shape")
+
+
+def test_icgn_track_stays_locked_under_large_strain():
+    """15 % uniaxial strain (Poisson 0.4) over 31 frames with a base update every 5 frames: the
+    rigid-block CSM loses sub-pixel accuracy (measured 0.23 px RMS at the end), IC-GN stays at the
+    noise level (0.006 px) and its total gradient, composed over 6 updates, is exact to ~1e-4."""
+    shape = (384, 384)
+    centre = ((shape[1] - 1) / 2, (shape[0] - 1) / 2)
+    fields = [synthetic.uniaxial(0.15 * k / 30, 0.4, center=centre) for k in range(31)]
+    frames = list(synthetic.sequence(shape, fields, noise=1.0, seed=5))
+    opts = dict(block=32, step=16, search=4, update=5, progress=False)
+    plain = optistrain.track(frames, **opts)
+    refined = optistrain.track(frames, refine="icgn", **opts)
+    assert refined.updated.sum() == 6
+    assert final_rms(refined, fields) < 0.01 < 0.1 < final_rms(plain, fields)
+    ok = refined.valid[-1]
+    assert ok.mean() > 0.75  # the rest has left the 384 px frame
+    np.testing.assert_allclose(refined.gradient[-1][ok].mean(axis=0), [[0.15, 0.0], [0.0, -0.06]], atol=3e-4)
