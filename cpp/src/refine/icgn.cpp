@@ -68,7 +68,7 @@ Warp from_lifted(const Mat6& m) {
 template <int P>
 struct Scratch {
   std::vector<double> ft;  // n: f~
-  std::vector<double> J;   // n x P: steepest-descent images
+  std::vector<double> J;   // P x n: steepest-descent images, one plane per parameter (SIMD-friendly)
   explicit Scratch(int n) : ft(n), J(static_cast<std::size_t>(n) * P) {}
 };
 
@@ -90,32 +90,37 @@ inline __attribute__((always_inline)) double prepare_impl(const ImageView& ref, 
     for (int j = 0; j < N; ++j) sum_f += r[j];
   }
   const double fm = sum_f / n;
-  double ff = 0.0;
-  for (int m = 0; m < P * P; ++m) H[m] = 0.0;
-  for (int m = 0; m < P; ++m) sJ[m] = sJf[m] = 0.0;
-  for (int i = 0, k = 0; i < N; ++i) {
+  double ff = 0.0, h[P * P] = {}, s1[P] = {}, s2[P] = {};
+  for (int i = 0; i < N; ++i) {
     const int y = q.y0 + i;
-    const float* r = ref.row(y);
-    const float *rm1 = ref.row(y - 1), *rm2 = ref.row(y - 2), *rp1 = ref.row(y + 1), *rp2 = ref.row(y + 2);
+    const float* r = ref.row(y) + q.x0;
+    const float *rm1 = ref.row(y - 1) + q.x0, *rm2 = ref.row(y - 2) + q.x0;
+    const float *rp1 = ref.row(y + 1) + q.x0, *rp2 = ref.row(y + 2) + q.x0;
     const double dy = q.dy0 + i;
-    for (int j = 0; j < N; ++j, ++k) {
-      const int x = q.x0 + j;
-      const double f = r[x] - fm;
+    const int k0 = i * N;
+    // The sums' order is fixed by the build, never by the thread count.
+#pragma omp simd reduction(+ : ff, h[:P * P], s1[:P], s2[:P])
+    for (int j = 0; j < N; ++j) {
+      const int k = k0 + j;
+      const double f = r[j] - fm;
       ft[k] = f;
       ff += f * f;
-      const double gx = (r[x - 2] - 8.0 * r[x - 1] + 8.0 * r[x + 1] - r[x + 2]) * (1.0 / 12.0);
-      const double gy = (rm2[x] - 8.0 * rm1[x] + 8.0 * rp1[x] - rp2[x]) * (1.0 / 12.0);
+      const double gx = (r[j - 2] - 8.0 * r[j - 1] + 8.0 * r[j + 1] - r[j + 2]) * (1.0 / 12.0);
+      const double gy = (rm2[j] - 8.0 * rm1[j] + 8.0 * rp1[j] - rp2[j]) * (1.0 / 12.0);
       const double dx = q.dx0 + j;
       const double phi[6] = {1.0, dx, dy, 0.5 * dx * dx, dx * dy, 0.5 * dy * dy};
-      double* Jk = J + static_cast<std::size_t>(k) * P;
+      double Jk[P];
       for (int m = 0; m < half; ++m) Jk[m] = gx * phi[m], Jk[half + m] = gy * phi[m];
       for (int a = 0; a < P; ++a) {
-        sJ[a] += Jk[a];
-        sJf[a] += Jk[a] * f;
-        for (int b = 0; b <= a; ++b) H[a * P + b] += Jk[a] * Jk[b];
+        J[static_cast<std::size_t>(a) * n + k] = Jk[a];
+        s1[a] += Jk[a];
+        s2[a] += Jk[a] * f;
+        for (int b = 0; b <= a; ++b) h[a * P + b] += Jk[a] * Jk[b];
       }
     }
   }
+  for (int m = 0; m < P * P; ++m) H[m] = h[m];
+  for (int m = 0; m < P; ++m) sJ[m] = s1[m], sJf[m] = s2[m];
   return ff;
 }
 
@@ -124,7 +129,7 @@ inline __attribute__((always_inline)) double prepare_impl(const ImageView& ref, 
 template <int P>
 inline __attribute__((always_inline)) bool sample_impl(const BSplineImage& cur, const Subset& q, const Warp& w,
                                                        const double* ft, const double* J, double* sums) {
-  const int N = q.N;
+  const int N = q.N, n = N * N;
   const float* c = cur.coefficients();
   const std::ptrdiff_t cw = cur.width();
   if (P == 6) {  // affine: the warped subset is a parallelogram, inside iff its corners are
@@ -172,8 +177,7 @@ inline __attribute__((always_inline)) bool sample_impl(const BSplineImage& cur, 
       sg += g;
       sgg += g * g;
       sfg += ft[kk] * g;
-      const double* Jk = J + static_cast<std::size_t>(kk) * P;
-      for (int m = 0; m < P; ++m) sJg[m] += Jk[m] * g;
+      for (int m = 0; m < P; ++m) sJg[m] += J[static_cast<std::size_t>(m) * n + kk] * g;
     }
   }
   if (outside) return false;
