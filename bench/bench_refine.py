@@ -93,6 +93,23 @@ def speed(repeats):
         print(f"round {rep}: Farneback {tf:.3f} s wall ({cf:.3f} CPU)")
 
 
+def noise_scaling():
+    """Sweep RMS of IC-GN against the noise sigma (both images): a noise-limited estimator scales
+    linearly with sqrt(sigma^2 + 1/12), the 1/12 GL^2 being the 8-bit quantisation."""
+    shifts = np.linspace(0.0, 1.0, 11)
+    print("| noise sigma (GL) | sweep RMS (px) | RMS / sqrt(sigma^2 + 1/12) |")
+    print("|---|---|---|")
+    for sigma in (0.0, 0.5, 1.0, 2.0):
+        errs = []
+        for i, s in enumerate(shifts):
+            fld = synthetic.Translation(s, 0.3 * s)
+            ref, cur = synthetic.pair((320, 320), field=fld, noise=sigma, seed=100 + i)
+            f = optistrain.match(ref, cur, block=32, step=16, search=4, refine="icgn", outliers=None, smooth=0)
+            errs.append(f.u[f.valid] - synthetic.truth(fld, f.points[f.valid]))
+        r = rms(np.concatenate(errs))
+        print(f"| {sigma:.1f} | {r:.5f} | {r / np.sqrt(sigma ** 2 + 1 / 12):.5f} |")
+
+
 def cost_split(repeats=5):
     """Single-thread IC-GN cost per subset pixel: one call capped at 1 iteration (prepare + one
     sampling pass) against one capped at 3; the difference per extra iteration is the sampling pass."""
@@ -121,9 +138,13 @@ if __name__ == "__main__":
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--split", action="store_true", help="only the per-pixel cost split of IC-GN")
+    ap.add_argument("--noise", action="store_true", help="only the sweep RMS against the noise level")
     args = ap.parse_args()
     if args.split:
         cost_split()
+        raise SystemExit
+    if args.noise:
+        noise_scaling()
         raise SystemExit
     accuracy()
     if not args.quick:
