@@ -42,7 +42,7 @@ import numpy as np
 import tifffile
 
 import optistrain
-from optistrain.grid import DEFAULT_MARGIN
+from optistrain.grid import crop_to_points
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 OUT = Path(__file__).resolve().parent / "results" / "real_data.md"
@@ -124,38 +124,11 @@ def read_gold(k: int) -> np.ndarray:
                          delimiter=",", skip_header=21)
 
 
-def grid_1d(n: int, block: int, step: int) -> np.ndarray:
-    """Block-centre coordinates along one axis of length n, as optistrain.grid.block_grid lays them."""
-    m = DEFAULT_MARGIN
-    count = (n - 2 * m - block) // step + 1
-    start = (n - block - (count - 1) * step) // 2
-    return start + step * np.arange(count) + (block - 1) / 2
-
-
-def aligned_crop(length: int, targets: np.ndarray, block: int, step: int) -> tuple[int, int]:
-    """Largest crop [a, b) of an axis whose block_grid centres + a include every target coordinate."""
-    best = None
-    for a in range(0, int(targets.min())):
-        for b in range(length, int(targets.max()), -1):
-            if best is not None and b - a <= best[1] - best[0]:
-                break
-            centres = grid_1d(b - a, block, step) + a
-            if np.isin(targets, centres).all():
-                best = (a, b)
-                break
-    if best is None:
-        raise RuntimeError(f"no crop puts a {block}/{step} grid on the DICe points")
-    return best
-
-
 def gold_comparison(ref, cur, gold, block, step, method) -> tuple[int, np.ndarray, np.ndarray]:
     """(n, median |du|,|dv|, p95 |du|,|dv|) of optistrain vs DICe at the DICe points."""
-    h, w = ref.shape
-    x0, x1 = aligned_crop(w, np.unique(gold[:, 0]), block, step)
-    y0, y1 = aligned_crop(h, np.unique(gold[:, 1]), block, step)
-    f = optistrain.match(ref[y0:y1, x0:x1], cur[y0:y1, x0:x1], block=block, step=step, search=16,
-                         **method, **RAW)
-    pts = f.points + [x0, y0]
+    rows, cols = crop_to_points(ref.shape, gold[:, :2], block, step)
+    f = optistrain.match(ref[rows, cols], cur[rows, cols], block=block, step=step, search=16, **method, **RAW)
+    pts = f.points + [cols.start, rows.start]
     index = {(round(x), round(y)): i for i, (x, y) in enumerate(pts)}
     rows = np.array([index[(int(x), int(y))] for x, y in gold[:, :2]])
     assert np.allclose(pts[rows], gold[:, :2]), "grid points do not coincide with the DICe points"

@@ -268,3 +268,18 @@ def test_tiny_image_with_one_block():
     ref, cur = synthetic.pair((20, 20), field=synthetic.Translation(0.5, 0.0), seed=0)
     f = optistrain.match(ref, cur, block=16, search=2)
     assert f.grid_shape == (1, 1) and np.isfinite(f.u).all()
+
+
+def test_crop_to_points_puts_the_grid_on_another_codes_points():
+    from optistrain.grid import block_grid, crop_to_points
+
+    xs, ys = 61 + 35 * np.arange(8), 40 + 35 * np.arange(5)
+    pts = np.array([(x, y) for y in ys for x in xs], dtype=np.float64)
+    rows, cols = crop_to_points((260, 400), pts, 27, 35)
+    centres, _ = block_grid((rows.stop - rows.start, cols.stop - cols.start), 27, 35)
+    shifted = {(x + cols.start, y + rows.start) for x, y in centres}
+    assert all((x, y) in shifted for x, y in pts)
+    with pytest.raises(ValueError, match="no crop"):
+        crop_to_points((260, 400), pts + 0.5, 27, 35)  # odd blocks have integer centres
+    with pytest.raises(ValueError, match="empty"):
+        crop_to_points((260, 400), np.zeros((0, 2)), 27, 35)

@@ -44,3 +44,62 @@ def test_dic_challenge_sample1_translation_series():
         truth = np.array([0.05 * k, -0.05 * k])
         assert f.valid.mean() > 0.95
         assert rms(f.u[f.valid] - truth) < 0.03, k
+
+
+ICGN_RAW = dict(block=32, step=16, search=4, refine="icgn", outliers=None, smooth=0)
+
+
+def test_dic_challenge_sample3_icgn():
+    """IC-GN on Sample 3 (separate reference, noise in both): measured max bias 0.0027 px, RMS 0.0056 px."""
+    ref, frames = sample3_frames()
+    errors = []
+    for name, cur, truth in frames:
+        f = optistrain.match(ref, cur, **ICGN_RAW)
+        assert f.valid.all(), name
+        e = f.u - truth
+        assert np.all(np.abs(e.mean(axis=0)) < 0.005), (name, e.mean(axis=0))
+        errors.append(e)
+    assert rms(np.concatenate(errors)) < 0.008
+
+
+def test_dic_challenge_sample1_icgn():
+    """Sample 1 (clean, high contrast): IC-GN within 0.004 px RMS (measured 0.0013-0.0025)."""
+    folder = shared_data("dicc1_sample01")
+    ref = tifffile.imread(folder / "trxy_s2_00.tif")
+    for k in (4, 10, 20):
+        f = optistrain.match(ref, tifffile.imread(folder / f"trxy_s2_{k:02d}.tif"), **ICGN_RAW)
+        assert f.valid.all()
+        assert rms(f.u - [0.05 * k, -0.05 * k]) < 0.004, k
+
+
+def test_dic_challenge_sample2_icgn_with_prefilter():
+    """Sample 2 (dark, noise ~7 GL against a 13 GL image std): with prefilter=1 every point converges
+    in ~5 iterations (without, ~20 % end refine_failed) at 0.145 px RMS, bias < 0.009 px."""
+    folder = shared_data("dicc1_sample02")
+    ref = tifffile.imread(folder / "trs2_b8_00.tif")
+    for k in (4, 20):
+        f = optistrain.match(ref, tifffile.imread(folder / f"trs2_b8_{k:02d}.tif"), prefilter=1.0, **ICGN_RAW)
+        e = f.u - [0.05 * k, -0.05 * k]
+        assert f.valid.all() and np.median(f.iterations) <= 8
+        assert np.all(np.abs(e.mean(axis=0)) < 0.02) and rms(e) < 0.2, k
+
+
+@pytest.mark.parametrize("k", [4, 11])
+def test_dic_challenge_sample12_icgn_against_dice_gold(k):
+    """Open-hole tension (real CFRP coupon): IC-GN against DICe's gold results at DICe's own points
+    (grid x, y = 61 + 35 i, 0-based pixels; SOURCE.md), block 27 = DICe's subset, no interpolation:
+    median |du|, |dv| <= 0.01 px (measured 0.004-0.0055)."""
+    folder = shared_data("dicc1_sample12_oht_cfrp")
+    gold = np.genfromtxt(folder / "reference_results" / "dice_gold" / f"DICe_solution_{k:02d}.txt",
+                         delimiter=",", skip_header=21)  # x, y, u, v, exx, eyy, gamma, match
+    ref = tifffile.imread(folder / "images" / "oht_cfrp_00.tiff").astype(np.float64)
+    cur = tifffile.imread(folder / "images" / f"oht_cfrp_{k:02d}.tiff").astype(np.float64)
+    rows, cols = optistrain.grid.crop_to_points(ref.shape, gold[:, :2], 27, 35)
+    f = optistrain.match(ref[rows, cols], cur[rows, cols], block=27, step=35, search=16, refine="icgn",
+                         outliers=None, smooth=0)
+    index = {(round(x), round(y)): i for i, (x, y) in enumerate(f.points + [cols.start, rows.start])}
+    at = np.array([index[(int(x), int(y))] for x, y in gold[:, :2]])
+    ok = (gold[:, 7] == 0) & f.valid[at]
+    assert ok.mean() > 0.95
+    diff = np.abs(f.u[at][ok] - gold[ok, 2:4])
+    assert np.all(np.median(diff, axis=0) <= 0.01), np.median(diff, axis=0)

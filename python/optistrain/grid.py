@@ -46,15 +46,16 @@ def block_grid(shape: tuple[int, int], block: int, step: int,
         margin = 0  # tiny images: use every pixel rather than refuse
     if block > width or block > height:
         raise ValueError(f"block={block} px does not fit in an image of shape {tuple(shape)}")
-    cols = (width - 2 * margin - block) // step + 1
-    rows = (height - 2 * margin - block) // step + 1
-    x_start = (width - block - (cols - 1) * step) // 2
-    y_start = (height - block - (rows - 1) * step) // 2
-    half = (block - 1) / 2.0
-    xs = x_start + step * np.arange(cols) + half
-    ys = y_start + step * np.arange(rows) + half
+    xs, ys = _axis_centres(width, block, step, margin), _axis_centres(height, block, step, margin)
     gx, gy = np.meshgrid(xs, ys)
-    return np.column_stack([gx.ravel(), gy.ravel()]).astype(np.float64), (rows, cols)
+    return np.column_stack([gx.ravel(), gy.ravel()]).astype(np.float64), (len(ys), len(xs))
+
+
+def _axis_centres(length: int, block: int, step: int, margin: int) -> np.ndarray:
+    """Block centres along one image axis: as many as fit inside the margins, centred."""
+    count = (length - 2 * margin - block) // step + 1
+    start = (length - block - (count - 1) * step) // 2
+    return start + step * np.arange(count) + (block - 1) / 2.0
 
 
 def inside_roi(centres: np.ndarray, roi: np.ndarray | None) -> np.ndarray | None:
@@ -64,3 +65,56 @@ def inside_roi(centres: np.ndarray, roi: np.ndarray | None) -> np.ndarray | None
     ix = np.clip(np.floor(centres[:, 0] + 0.5).astype(int), 0, roi.shape[1] - 1)
     iy = np.clip(np.floor(centres[:, 1] + 0.5).astype(int), 0, roi.shape[0] - 1)
     return roi[iy, ix].astype(np.uint8)
+
+
+def crop_to_points(shape: tuple[int, int], points, block: int, step: int) -> tuple[slice, slice]:
+    """The largest crop of an image whose :func:`block_grid` passes exactly through given points.
+
+    Another code's results on a regular grid (DICe, VIC-2D exports) can then be compared point by
+    point with ours without interpolating either: match the cropped images and add the crop's
+    offset to our points.
+
+    Parameters
+    ----------
+    shape : (rows, cols)
+        Image shape, pixels.
+    points : (m, 2) array_like
+        Target centres (x, y), pixels (pixel-centre origin). With an odd `block` they must be
+        integers, with an even one half-integers, and their spacing a multiple of `step`.
+    block, step : int
+        Block side and grid spacing, pixels.
+
+    Returns
+    -------
+    (rows, cols) : tuple of slice
+        ``image[rows, cols]`` is the crop; its block grid plus ``(cols.start, rows.start)``
+        includes every target point.
+
+    Raises
+    ------
+    ValueError
+        If no crop puts the grid on the points.
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if pts.size == 0:
+        raise ValueError("points is empty")
+    rows, cols = shape
+    margin = DEFAULT_MARGIN if block + 2 * DEFAULT_MARGIN <= min(rows, cols) else 0
+    crop = []
+    for axis, length in ((1, rows), (0, cols)):
+        targets = np.unique(pts[:, axis])
+        best = None
+        for a in range(0, int(np.floor(targets.min())) + 1):
+            for b in range(length, int(np.ceil(targets.max())), -1):
+                if best is not None and b - a <= best[1] - best[0]:
+                    break  # no longer crop from this start
+                if b - a < block + 2 * margin:
+                    break
+                if np.isin(targets, _axis_centres(b - a, block, step, margin) + a).all():
+                    best = (a, b)
+                    break
+        if best is None:
+            raise ValueError(f"no crop puts a block {block} / step {step} grid on the given "
+                             f"{'y' if axis else 'x'} coordinates")
+        crop.append(slice(*best))
+    return crop[0], crop[1]
