@@ -92,6 +92,24 @@ def test_run_with_icgn_and_shape_strain(frames, tmp_path, capsys):
     np.testing.assert_allclose(exx, 0.0025 * np.arange(5), atol=2e-4)
 
 
+def test_match_command_with_icgn(frames, tmp_path, capsys):
+    """`optistrain match --refine icgn` writes the gradient and IC-GN diagnostics; frame 4 of the
+    fixture is 1 % strain along x (Poisson 0.3) plus a (1.2, 0.4) px shift."""
+    out = tmp_path / "m.csv"
+    code, text, err = run_cli(capsys, "match", frames / "f_0.png", frames / "f_4.png", "--block", 32, "--step", 16,
+                              "--search", 4, "--refine", "icgn", "--out", out)
+    assert code == 0, err
+    header = out.read_text().splitlines()[0].split(",")
+    assert header[-6:] == ["dux_dx", "dux_dy", "duy_dx", "duy_dy", "iterations", "zncc"]
+    t = np.loadtxt(out, delimiter=",", skiprows=1)
+    ok = t[:, 5] == 0
+    assert ok.mean() > 0.9
+    c = ((SHAPE[1] - 1) / 2, (SHAPE[0] - 1) / 2)
+    truth = synthetic.truth(synthetic.uniaxial(0.01, 0.3, center=c, translation=(1.2, 0.4)), t[ok, :2])
+    assert np.sqrt(np.mean(np.sum((t[ok, 2:4] - truth) ** 2, axis=1))) < 0.01
+    np.testing.assert_allclose(t[ok, 6:10].mean(axis=0), [0.01, 0.0, 0.0, -0.003], atol=6e-4)
+
+
 def test_python_m_entry_point(frames, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "optistrain", "run", "--images", str(tmp_path / "nowhere")],
                           capture_output=True, text=True, timeout=300)

@@ -49,9 +49,14 @@ def cmd_match(args) -> int:
     from .matching import match
 
     ref, cur = read_grey(args.ref), read_grey(args.cur)
-    f = match(ref, cur, block=args.block, step=args.step, search=args.search, strategy=args.strategy)
+    refine = None if args.refine == "none" else args.refine
+    f = match(ref, cur, block=args.block, step=args.step, search=args.search, strategy=args.strategy,
+              refine=refine, shape=args.shape, prefilter=args.prefilter)
     header = "x_px,y_px,ux_px,uy_px,score,status"
     table = np.column_stack([f.points, f.u, f.score, f.status])
+    if refine is not None:  # the shape-function gradient and the IC-GN diagnostics per point
+        header += ",dux_dx,dux_dy,duy_dx,duy_dy,iterations,zncc"
+        table = np.column_stack([table, f.gradient.reshape(-1, 4), f.iterations, f.zncc])
     if args.out:
         np.savetxt(args.out, table, delimiter=",", header=header, comments="", fmt="%.6f")
         print(f"{len(f.u)} points ({int(f.valid.sum())} valid) written to {args.out}")
@@ -290,6 +295,10 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--step", type=int, help="grid step, px (default block/2)")
     m.add_argument("--search", type=int, default=16, help="search half-width, px (default 16)")
     m.add_argument("--strategy", choices=("full", "propagate"), default="full")
+    m.add_argument("--refine", choices=("none", "icgn"), default="none",
+                   help="sub-pixel refinement: none (the paper's method) or icgn (adds gradient, iterations, zncc)")
+    m.add_argument("--shape", choices=("affine", "quadratic"), default="affine", help="IC-GN shape function")
+    m.add_argument("--prefilter", type=float, default=0.0, help="Gaussian blur sigma of both images, px (0: off)")
     m.add_argument("--out", help="CSV file to write (default: standard output)")
     m.set_defaults(run=cmd_match)
     return parser
