@@ -249,7 +249,7 @@ def write_config(out: Path, frames_dir: Path, area: float) -> Path:
     from .config import resolve, to_toml
 
     cfg = resolve({"images": str(frames_dir), "roi": "roi.png", "block": 32, "step": 16, "search": 4,
-                   "update": "auto", "calibration": "cal.json", "fps": FPS, "load": "load.csv",
+                   "update": "auto", "refine": "icgn", "calibration": "cal.json", "fps": FPS, "load": "load.csv",
                    "area": round(area, 4), "strain_window": 5, "gauges": gauges_mm(), "out": "results.h5"}, out)
     text = "# optistrain run configuration written by 'optistrain demo'\n" + to_toml(cfg)
     path = out / "demo.toml"
@@ -305,7 +305,7 @@ def run_demo(out: str | Path | None = None, frames: int = 32, seed: int = 0, ech
     tr = run(cfg, overwrite=True, progress=progress)
     times["track"] = time.perf_counter() - clock
     data = load_run(cfg["out"])
-    echo(f"Tracked {len(tr)} frames: {tr.grid_shape[0]}x{tr.grid_shape[1]} grid, "
+    echo(f"Tracked {len(tr)} frames (CSM search + IC-GN refinement): {tr.grid_shape[0]}x{tr.grid_shape[1]} grid, "
          f"{int(tr.valid[-1].sum())}/{int(tr.active.sum())} points valid in the last frame, "
          f"{int(tr.updated.sum())} base updates ({times['track']:.1f} s). Configuration: {cfg_path}")
 
