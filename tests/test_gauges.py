@@ -29,6 +29,27 @@ def test_exact_affine_gauges():
         assert optistrain.strain_gauge(r, (128, 128), 120, 30, ang) == pytest.approx(want, abs=1e-12)
 
 
+def test_quadratic_fit_follows_a_strain_gradient():
+    """u_x = a X + c X^3 / 6: the strain a + c X^2 / 2 peaks in the middle (like a neck), u'' = c X
+    changes sign. The plane fit biases u at the two gauge ends in opposite directions (~ u'' h^2 / 3
+    each: 400-500 µε on these gauges); the quadratic fit is exact where the ends fall on grid nodes and
+    within 55 µε elsewhere (the cubic term)."""
+    a, c = 0.01, 2e-6
+    pts, gs = block_grid((256, 256), 32, 16)
+    X = pts[:, 0] - 127.5
+    u = np.column_stack([a * X + c * X ** 3 / 6, np.zeros(len(X))])
+    r = Result(pts, u, np.ones(len(pts), bool), gs)
+    for x0, L, exact_fit in ((127.5, 64.0, True), (150.0, 96.0, True), (100.0, 40.0, False)):
+        lo, hi = x0 - 127.5 - L / 2, x0 - 127.5 + L / 2
+        want = (a * (hi - lo) + c * (hi ** 3 - lo ** 3) / 6) / L   # exact elongation / length
+        quad = optistrain.strain_gauge(r, (x0, 120.0), L, 0.0, fit="quadratic")
+        plane = optistrain.strain_gauge(r, (x0, 120.0), L, 0.0)
+        assert abs(plane - want) > 3e-4
+        assert abs(quad - want) < (1e-9 if exact_fit else 8e-5)
+    with pytest.raises(ValueError, match="fit must be"):
+        optistrain.extensometer(r, (60, 120), (190, 120), fit="cubic")
+
+
 def test_outside_and_bad_input():
     pts, gs = block_grid((256, 256), 32, 16)
     r = Result(pts, np.zeros_like(pts), np.ones(len(pts), bool), gs)

@@ -71,23 +71,25 @@ void register_strain(py::module_& m) {
   m.def(
       "interpolate_displacement",
       [](const carray<double>& points, const carray<double>& u, const carray<std::uint8_t>& valid, int rows,
-         int cols, int window, const carray<double>& query) {
+         int cols, int window, const carray<double>& query, int order) {
         check_grid(points, u, valid, rows, cols);
         require(window >= 3 && window % 2 == 1, "window must be odd and >= 3");
+        require(order == 1 || order == 2, "order must be 1 (plane) or 2 (quadratic)");
         require(query.ndim() == 2 && query.shape(1) == 2, "query must be a (m, 2) float64 array");
         const py::ssize_t nq = query.shape(0);
         carray<double> out({nq, py::ssize_t(2)});
         carray<std::uint8_t> ok(nq);
         {
           py::gil_scoped_release release;
-          strain::interpolate_fit(points.data(), u.data(), valid.data(), rows, cols, window, query.data(),
+          strain::interpolate_fit(points.data(), u.data(), valid.data(), rows, cols, window, order, query.data(),
                                   static_cast<int>(nq), out.mutable_data(), ok.mutable_data());
         }
         return py::make_tuple(out, ok);
       },
       py::arg("points").noconvert(), py::arg("u").noconvert(), py::arg("valid").noconvert(), py::arg("rows"),
-      py::arg("cols"), py::arg("window"), py::arg("query").noconvert(),
-      "Displacement (m, 2) at query points by local plane fit, and its (m,) validity.");
+      py::arg("cols"), py::arg("window"), py::arg("query").noconvert(), py::arg("order") = 1,
+      "Displacement (m, 2) at query points by a local plane (order 1) or quadratic (order 2) fit, and its "
+      "(m,) validity.");
 }
 
 }  // namespace optistrain::bindings

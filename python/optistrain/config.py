@@ -120,11 +120,15 @@ GAUGE_KEYS: tuple[Option, ...] = (
     Option("length", "float", None, "strain gauge: length along its direction", minimum=0),
     Option("width", "float", 0.0, "strain gauge: width across its direction", minimum=0),
     Option("angle_deg", "float", 0.0, "strain gauge: direction, degrees from +x towards +y"),
-    Option("window", "int", 5, "grid points per side of the plane fit that interpolates u at the gauge", minimum=3,
+    Option("window", "int", 5, "grid points per side of the surface fit that interpolates u at the gauge", minimum=3,
            odd=True),
+    Option("fit", "str", "plane", "surface fitted over the window: 'plane' (least noise; exact for uniform strain) or "
+           "'quadratic' (also exact where the strain varies, e.g. a neck or a hole; ~2x the noise)",
+           choices=("plane", "quadratic")),
 )
 GAUGE_KEY = {o.key: o for o in GAUGE_KEYS}
 _GAUGE_NEEDS = {"extensometer": ("a", "b"), "strain_gauge": ("center", "length")}
+_GAUGE_COMMON = ("name", "type", "window", "fit")  # keys every gauge kind takes
 _GAUGE_ONLY = {"extensometer": ("a", "b", "line"), "strain_gauge": ("center", "length", "width", "angle_deg")}
 
 
@@ -212,16 +216,15 @@ def _check_gauge(g, k: int) -> dict:
     for key in _GAUGE_NEEDS[kind]:
         if out[key] is None:
             raise ConfigError(f"{where}{key} is required for a {kind}: {GAUGE_KEY[key].help}")
-    foreign = [key for key in g if key in GAUGE_KEY and key not in ("name", "type", "window")
-               and key not in _GAUGE_ONLY[kind]]
+    foreign = [key for key in g if key in GAUGE_KEY and key not in _GAUGE_COMMON and key not in _GAUGE_ONLY[kind]]
     if foreign:
         raise ConfigError(f"{where}{foreign[0]} does not apply to a {kind} (its keys: "
-                          f"{', '.join(('name', 'type') + _GAUGE_ONLY[kind] + ('window',))})")
+                          f"{', '.join(_GAUGE_COMMON[:2] + _GAUGE_ONLY[kind] + _GAUGE_COMMON[2:])})")
     if kind == "extensometer" and out["a"] == out["b"]:
         raise ConfigError(f"{where}a and b must differ, got {out['a']!r} twice")
     if kind == "strain_gauge" and not out["length"] > 0:
         raise ConfigError(f"{where}length must be > 0, got {out['length']!r}")
-    return {key: value for key, value in out.items() if key in ("name", "type", "window") + _GAUGE_ONLY[kind]}
+    return {key: value for key, value in out.items() if key in _GAUGE_COMMON + _GAUGE_ONLY[kind]}
 
 
 def resolve(values: dict, base: str | os.PathLike | None = None) -> dict:
@@ -437,10 +440,12 @@ def gauge_set(cfg: dict):
     g = Gauges()
     for d in cfg.get("gauges", []):
         if d["type"] == "extensometer":
-            g.add_extensometer(d["name"], d["a"], d["b"], line=d.get("line", 0.0), window=d.get("window", 5))
+            g.add_extensometer(d["name"], d["a"], d["b"], line=d.get("line", 0.0), window=d.get("window", 5),
+                               fit=d.get("fit", "plane"))
         else:
             g.add_strain_gauge(d["name"], d["center"], d["length"], d.get("width", 0.0),
-                               math.radians(d.get("angle_deg", 0.0)), window=d.get("window", 5))
+                               math.radians(d.get("angle_deg", 0.0)), window=d.get("window", 5),
+                               fit=d.get("fit", "plane"))
     return g
 
 
@@ -453,11 +458,11 @@ def read_gauges(cfg: dict, result) -> tuple[dict, dict]:
         try:
             if d["type"] == "extensometer":
                 r, ok = extensometer(result, d["a"], d["b"], line=d.get("line", 0.0), window=d.get("window", 5),
-                                     return_valid=True)
+                                     fit=d.get("fit", "plane"), return_valid=True)
             else:
                 r, ok = strain_gauge(result, d["center"], d["length"], d.get("width", 0.0),
                                      math.radians(d.get("angle_deg", 0.0)), window=d.get("window", 5),
-                                     return_valid=True)
+                                     fit=d.get("fit", "plane"), return_valid=True)
         except ValueError as exc:
             raise ConfigError(f"gauge {d['name']!r}: {exc} (coordinates are in {getattr(result, 'units', 'px')})") \
                 from exc

@@ -102,10 +102,9 @@ def mm_to_px(p) -> np.ndarray:
 # Gauges in ideal px (converted to mm for the configuration).
 GAUGES_PX = (
     dict(name="E1", type="extensometer", a=(XC - 170.0, YC), b=(XC + 170.0, YC)),
-    dict(name="SG_neck", type="strain_gauge", center=(XC, YC), length=64.0, width=32.0, angle_deg=0.0, window=3),
+    dict(name="SG_neck", type="strain_gauge", center=(XC, YC), length=64.0, width=32.0, angle_deg=0.0),
     dict(name="SG_side", type="strain_gauge", center=(XC - 140.0, YC), length=96.0, width=32.0, angle_deg=0.0),
-    dict(name="SG_trans", type="strain_gauge", center=(XC - 140.0, YC), length=96.0, width=32.0, angle_deg=90.0,
-         window=3),
+    dict(name="SG_trans", type="strain_gauge", center=(XC - 140.0, YC), length=96.0, width=32.0, angle_deg=90.0),
 )
 
 
@@ -122,8 +121,7 @@ def gauges_mm() -> list[dict]:
             d["center"] = [round(float(v), 4) for v in px_to_mm(g["center"])]
             d["length"], d["width"] = round(g["length"] * scale, 4), round(g["width"] * scale, 4)
             d["angle_deg"] = g["angle_deg"]
-        if "window" in g:
-            d["window"] = g["window"]
+        d["fit"] = "quadratic"  # the neck and shoulders are strain gradients (see optistrain.gauges)
         out.append(d)
     return out
 

@@ -44,12 +44,17 @@ def _samples(name: str, value) -> int:
     return int(value)
 
 
+FITS = {"plane": 1, "quadratic": 2}
+
+
 def _fibres(result, starts: np.ndarray, ends: np.ndarray, window: int, what: str,
-            return_valid: bool):
+            return_valid: bool, fit: str = "plane"):
     """Mean relative elongation (eq. 16) of fibres starts[k] -> ends[k], each end an average of
     several sample points: starts/ends (fibres, samples, 2). Returns per frame."""
     if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 3 or window % 2 == 0:
         raise ValueError(f"window must be an odd integer >= 3 (grid points per side), got {window!r}")
+    if fit not in FITS:
+        raise ValueError(f"fit must be one of {tuple(FITS)}, got {fit!r}")
     f = as_frames(result)
     rows, cols = f.grid_shape
     query = np.ascontiguousarray(np.concatenate([starts.reshape(-1, 2), ends.reshape(-1, 2)]))
@@ -57,7 +62,8 @@ def _fibres(result, starts: np.ndarray, ends: np.ndarray, window: int, what: str
     values = np.zeros(T)
     ok = np.zeros(T, dtype=bool)
     for t in range(T):
-        u, good = _core.interpolate_displacement(f.points, f.u[t], f.valid[t], rows, cols, int(window), query)
+        u, good = _core.interpolate_displacement(f.points, f.u[t], f.valid[t], rows, cols, int(window), query,
+                                                 FITS[fit])
         if not good.all():
             continue
         # Current positions of the fibre ends: the mean of their samples (a short line's centre).
@@ -87,7 +93,7 @@ def _ends(a: np.ndarray, b: np.ndarray, line: float, samples: int) -> tuple[np.n
     return (a + offs[:, None] * normal)[None], (b + offs[:, None] * normal)[None]
 
 
-def extensometer(result, a, b, *, line: float = 0.0, samples: int = 5, window: int = 5,
+def extensometer(result, a, b, *, line: float = 0.0, samples: int = 5, window: int = 5, fit: str = "plane",
                  return_valid: bool = False):
     """Virtual extensometer: relative elongation of the gauge AB (method.md eq. 16).
 
@@ -106,8 +112,14 @@ def extensometer(result, a, b, *, line: float = 0.0, samples: int = 5, window: i
     samples : int
         Points along each end line.
     window : int
-        Side, in grid points, of the neighbourhood whose valid displacements are fitted by a plane
-        to interpolate u at each gauge point (odd, >= 3).
+        Side, in grid points, of the neighbourhood whose valid displacements are fitted to
+        interpolate u at each gauge point (odd, >= 3; >= 5 for ``fit="quadratic"``).
+    fit : {"plane", "quadratic"}
+        Surface fitted over the window. A plane averages noise best but is exact only where the
+        strain is uniform: where it varies it biases u at each gauge end by about u'' h^2 / 3
+        (h = grid step), which a short gauge in a strain gradient (a neck, a hole) reads as
+        hundreds of µε. A quadratic is exact there too, at about twice the noise: the better choice
+        with IC-GN displacements or wherever the strain is not uniform.
     return_valid : bool
         Also return the per-frame validity instead of raising when some frames have no valid data
         at the gauge (those readings are 0).
@@ -127,11 +139,11 @@ def extensometer(result, a, b, *, line: float = 0.0, samples: int = 5, window: i
     if not np.linalg.norm(b - a) > 0:
         raise ValueError("extensometer end points a and b must differ")
     starts, ends = _ends(a, b, _length("line", line, False), _samples("samples", samples))
-    return _fibres(result, starts, ends, window, f"extensometer {tuple(a)}-{tuple(b)}", return_valid)
+    return _fibres(result, starts, ends, window, f"extensometer {tuple(a)}-{tuple(b)}", return_valid, fit)
 
 
 def strain_gauge(result, center, length: float, width: float, angle: float = 0.0, *, fibres: int = 5,
-                 window: int = 5, return_valid: bool = False):
+                 window: int = 5, fit: str = "plane", return_valid: bool = False):
     """Virtual strain gauge: mean strain of a rectangle along its direction (like a foil gauge).
 
     The rectangle, centred on `center` with side `length` along direction `angle` and `width`
@@ -151,7 +163,7 @@ def strain_gauge(result, center, length: float, width: float, angle: float = 0.0
         Gauge direction, **radians** from +x towards +y (clockwise on screen, as ``StrainField.angle``).
     fibres : int
         Number of fibres across the width.
-    window, return_valid
+    window, fit, return_valid
         As for :func:`extensometer`.
 
     Returns
@@ -172,7 +184,7 @@ def strain_gauge(result, center, length: float, width: float, angle: float = 0.0
     mids = c + offs[:, None] * p
     starts = (mids - 0.5 * length * d)[:, None, :]
     ends = (mids + 0.5 * length * d)[:, None, :]
-    return _fibres(result, starts, ends, window, f"strain gauge at {tuple(c)}", return_valid)
+    return _fibres(result, starts, ends, window, f"strain gauge at {tuple(c)}", return_valid, fit)
 
 
 @dataclass

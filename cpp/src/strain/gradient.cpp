@@ -2,7 +2,7 @@
 // paper's differences between neighbouring blocks, and the local least-squares plane fit over a
 // strain window that DIC practice uses by default. Both skip invalid points. The plane fit is
 // solved in coordinates centred on the evaluation point and scaled by the neighbourhood's extent,
-// so the 3x3 normal equations are well conditioned in pixels or millimetres alike.
+// so the normal equations are well conditioned in pixels or millimetres alike.
 #include "optistrain/strain/gradient.hpp"
 
 #include <Eigen/Dense>
@@ -21,10 +21,15 @@ struct PlaneFit {
   Eigen::Matrix2d grad = Eigen::Matrix2d::Zero();   // du/dX
 };
 
-// Fit u ~ a + G (X - X0) to the valid points of the grid box [r0, r1] x [c0, c1]. With
+// Fit u ~ a + G (X - X0) (M = 3: a plane) or that plus the three second-order terms (M = 6: a
+// quadratic surface) to the valid points of the grid box [r0, r1] x [c0, c1]. With
 // require_inside, X0 must lie inside the bounding box of the points used.
-PlaneFit fit_plane(const double* points, const double* u, const std::uint8_t* valid, int cols, int r0, int r1, int c0,
-                   int c1, const Eigen::Vector2d& X0, bool require_inside) {
+template <int M>
+PlaneFit fit_poly(const double* points, const double* u, const std::uint8_t* valid, int cols, int r0, int r1, int c0,
+                  int c1, const Eigen::Vector2d& X0, bool require_inside) {
+  static_assert(M == 3 || M == 6, "plane or quadratic");
+  using VecM = Eigen::Matrix<double, M, 1>;
+  using MatM = Eigen::Matrix<double, M, M>;
   PlaneFit fit;
   double scale = 0.0;
   int count = 0;
@@ -39,25 +44,29 @@ PlaneFit fit_plane(const double* points, const double* u, const std::uint8_t* va
       lo = lo.cwiseMin(d), hi = hi.cwiseMax(d);
       ++count;
     }
-  if (count < 3 || !(scale > 0.0)) return fit;
+  if (count < M || !(scale > 0.0)) return fit;
   if (require_inside) {
     const double tol = 1e-9 * scale;
     if (lo.x() > tol || lo.y() > tol || hi.x() < -tol || hi.y() < -tol) return fit;
   }
-  Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
-  Eigen::Matrix<double, 3, 2> B = Eigen::Matrix<double, 3, 2>::Zero();
+  MatM A = MatM::Zero();
+  Eigen::Matrix<double, M, 2> B = Eigen::Matrix<double, M, 2>::Zero();
   for (int r = r0; r <= r1; ++r)
     for (int c = c0; c <= c1; ++c) {
       const std::size_t k = static_cast<std::size_t>(r) * cols + c;
       if (!valid[k]) continue;
-      const Eigen::Vector3d p(1.0, (points[2 * k] - X0.x()) / scale, (points[2 * k + 1] - X0.y()) / scale);
+      const double x = (points[2 * k] - X0.x()) / scale, y = (points[2 * k + 1] - X0.y()) / scale;
+      VecM p;
+      if constexpr (M == 3) p << 1.0, x, y;
+      else p << 1.0, x, y, x * x, x * y, y * y;
       A.noalias() += p * p.transpose();
       B.noalias() += p * Eigen::RowVector2d(u[2 * k], u[2 * k + 1]);
     }
-  // Collinear points leave A singular: refuse rather than return a meaningless gradient.
-  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(A, Eigen::EigenvaluesOnly);
-  if (!(eig.eigenvalues()(0) > 1e-8 * eig.eigenvalues()(2))) return fit;
-  const Eigen::Matrix<double, 3, 2> coef = A.ldlt().solve(B);
+  // Collinear points (or, for the quadratic, points on fewer than three lines either way) leave A
+  // singular: refuse rather than return a meaningless value.
+  const Eigen::SelfAdjointEigenSolver<MatM> eig(A, Eigen::EigenvaluesOnly);
+  if (!(eig.eigenvalues()(0) > 1e-8 * eig.eigenvalues()(M - 1))) return fit;
+  const Eigen::Matrix<double, M, 2> coef = A.ldlt().solve(B);
   fit.ok = coef.allFinite();
   fit.value = coef.row(0).transpose();
   fit.grad.col(0) = coef.row(1).transpose() / scale;  // column j: du/dX_j
@@ -100,8 +109,8 @@ void gradient_fit(const double* points, const double* u, const std::uint8_t* val
       const std::size_t i = static_cast<std::size_t>(r) * cols + c;
       PlaneFit fit;
       if (valid[i])
-        fit = fit_plane(points, u, valid, cols, std::max(0, r - h), std::min(rows - 1, r + h), std::max(0, c - h),
-                        std::min(cols - 1, c + h), Eigen::Vector2d(points[2 * i], points[2 * i + 1]), false);
+        fit = fit_poly<3>(points, u, valid, cols, std::max(0, r - h), std::min(rows - 1, r + h), std::max(0, c - h),
+                          std::min(cols - 1, c + h), Eigen::Vector2d(points[2 * i], points[2 * i + 1]), false);
       store(fit.grad, fit.ok, grad, grad_valid, i);
     }
 }
@@ -129,7 +138,7 @@ void gradient_differences(const double* points, const double* u, const std::uint
 }
 
 void interpolate_fit(const double* points, const double* u, const std::uint8_t* valid, int rows, int cols,
-                     int window, const double* query, int nq, double* out, std::uint8_t* out_valid) {
+                     int window, int order, const double* query, int nq, double* out, std::uint8_t* out_valid) {
   const int h = window / 2;
   const std::size_t n = static_cast<std::size_t>(rows) * cols;
 #pragma omp parallel for schedule(static)
@@ -143,9 +152,11 @@ void interpolate_fit(const double* points, const double* u, const std::uint8_t* 
     }
     const int r = static_cast<int>(best / cols), c = static_cast<int>(best % cols);
     PlaneFit fit;
+    const int r0 = std::max(0, r - h), r1 = std::min(rows - 1, r + h);
+    const int c0 = std::max(0, c - h), c1 = std::min(cols - 1, c + h);
     if (X.allFinite())
-      fit = fit_plane(points, u, valid, cols, std::max(0, r - h), std::min(rows - 1, r + h), std::max(0, c - h),
-                      std::min(cols - 1, c + h), X, true);
+      fit = order == 2 ? fit_poly<6>(points, u, valid, cols, r0, r1, c0, c1, X, true)
+                       : fit_poly<3>(points, u, valid, cols, r0, r1, c0, c1, X, true);
     out[2 * q] = fit.ok ? fit.value.x() : 0.0;
     out[2 * q + 1] = fit.ok ? fit.value.y() : 0.0;
     out_valid[q] = fit.ok ? 1 : 0;

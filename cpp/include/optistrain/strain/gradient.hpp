@@ -26,10 +26,13 @@ void gradient_differences(const double* points, const double* u, const std::uint
                           double* grad, std::uint8_t* grad_valid);
 
 // Displacement at nq query points (nq, 2) in the reference configuration: the value at the query
-// of the plane fitted to the valid points of the window x window neighbourhood of the grid point
-// nearest to it. A query is valid only if it lies inside the bounding box of the valid points of
-// that fit (interpolation, never extrapolation) and they span a plane. out (nq, 2).
+// of the surface fitted to the valid points of the window x window neighbourhood of the grid point
+// nearest to it: a plane (order 1: exact for affine fields, but biased by about u'' h^2 / 3 where
+// the strain varies, h = grid step) or a quadratic (order 2: exact for quadratic fields; needs
+// window >= 5 to be well averaged). A query is valid only if it lies inside the bounding box of
+// the valid points of that fit (interpolation, never extrapolation) and they determine the
+// surface. out (nq, 2).
 void interpolate_fit(const double* points, const double* u, const std::uint8_t* valid, int rows, int cols,
-                     int window, const double* query, int nq, double* out, std::uint8_t* out_valid);
+                     int window, int order, const double* query, int nq, double* out, std::uint8_t* out_valid);
 
 }  // namespace optistrain::strain
