@@ -186,11 +186,131 @@ inline __attribute__((always_inline)) bool sample_impl(const BSplineImage& cur, 
   return true;
 }
 
+// The affine case, which is the default and the hot path, by moments: J = (gx, gx dx, gx dy, gy,
+// gy dx, gy dy), so every entry of H = sum J J^T is a moment sum w * {1, dx, dy, dx^2, dx dy, dy^2}
+// of one of the three gradient products w = gx gx, gx gy, gy gy, and sum J, sum J f and (in the
+// sampling pass) sum J g are moments {1, dx, dy} of gx, gy times 1, f or g. dy is constant along a
+// subset row, so each row accumulates only the dx moments (a few scalar sums the compiler keeps in
+// vector registers) and the dy factors are applied once per row. Only gx and gy are stored.
+struct Moments {  // of one weight w over the subset: sum w, w dx, w dy, w dx^2, w dx dy, w dy^2
+  double m[6] = {};
+  void add_row(double dy, double s0, double s1, double s2) {
+    m[0] += s0, m[1] += s1, m[2] += dy * s0, m[3] += s2, m[4] += dy * s1, m[5] += dy * dy * s0;
+  }
+};
+
+inline __attribute__((always_inline)) double prepare_affine_impl(const ImageView& ref, const Subset& q, double* ft,
+                                                                 double* gxs, double* gys, double* H, double* sJ,
+                                                                 double* sJf) {
+  const int N = q.N, n = N * N;
+  double sum_f = 0.0;
+  for (int i = 0; i < N; ++i) {
+    const float* r = ref.row(q.y0 + i) + q.x0;
+    for (int j = 0; j < N; ++j) sum_f += r[j];
+  }
+  const double fm = sum_f / n;
+  double ff = 0.0;
+  Moments xx, xy, yy;                              // gradient products
+  double gx1[3] = {}, gy1[3] = {}, gxf[3] = {}, gyf[3] = {};  // {1, dx, dy} moments of gx, gy, gx f, gy f
+  for (int i = 0; i < N; ++i) {
+    const int y = q.y0 + i;
+    const float* r = ref.row(y) + q.x0;
+    const float *rm1 = ref.row(y - 1) + q.x0, *rm2 = ref.row(y - 2) + q.x0;
+    const float *rp1 = ref.row(y + 1) + q.x0, *rp2 = ref.row(y + 2) + q.x0;
+    const double dy = q.dy0 + i;
+    const int k0 = i * N;
+    double sff = 0.0, a0 = 0.0, a1 = 0.0, a2 = 0.0, b0 = 0.0, b1 = 0.0, b2 = 0.0, c0 = 0.0, c1 = 0.0, c2 = 0.0;
+    double x0 = 0.0, x1 = 0.0, y0 = 0.0, y1 = 0.0, xf0 = 0.0, xf1 = 0.0, yf0 = 0.0, yf1 = 0.0;
+    // The sums' order is fixed by the build, never by the thread count.
+#pragma omp simd reduction(+ : sff, a0, a1, a2, b0, b1, b2, c0, c1, c2, x0, x1, y0, y1, xf0, xf1, yf0, yf1)
+    for (int j = 0; j < N; ++j) {
+      const double f = r[j] - fm;
+      const double gx = (r[j - 2] - 8.0 * r[j - 1] + 8.0 * r[j + 1] - r[j + 2]) * (1.0 / 12.0);
+      const double gy = (rm2[j] - 8.0 * rm1[j] + 8.0 * rp1[j] - rp2[j]) * (1.0 / 12.0);
+      const double dx = q.dx0 + j;
+      ft[k0 + j] = f, gxs[k0 + j] = gx, gys[k0 + j] = gy;
+      sff += f * f;
+      const double wxx = gx * gx, wxy = gx * gy, wyy = gy * gy;
+      a0 += wxx, a1 += wxx * dx, a2 += wxx * dx * dx;
+      b0 += wxy, b1 += wxy * dx, b2 += wxy * dx * dx;
+      c0 += wyy, c1 += wyy * dx, c2 += wyy * dx * dx;
+      x0 += gx, x1 += gx * dx, y0 += gy, y1 += gy * dx;
+      xf0 += gx * f, xf1 += gx * f * dx, yf0 += gy * f, yf1 += gy * f * dx;
+    }
+    ff += sff;
+    xx.add_row(dy, a0, a1, a2), xy.add_row(dy, b0, b1, b2), yy.add_row(dy, c0, c1, c2);
+    gx1[0] += x0, gx1[1] += x1, gx1[2] += dy * x0;
+    gy1[0] += y0, gy1[1] += y1, gy1[2] += dy * y0;
+    gxf[0] += xf0, gxf[1] += xf1, gxf[2] += dy * xf0;
+    gyf[0] += yf0, gyf[1] += yf1, gyf[2] += dy * yf0;
+  }
+  // phi_i phi_j for phi = (1, dx, dy) as an index into the moments {1, dx, dy, dx^2, dx dy, dy^2}
+  static constexpr int prod[3][3] = {{0, 1, 2}, {1, 3, 4}, {2, 4, 5}};
+  for (int a = 0; a < 6; ++a)
+    for (int b = 0; b <= a; ++b) {
+      const Moments& w = a < 3 ? xx : (b < 3 ? xy : yy);  // a >= b: (gx, gx), (gy, gx) or (gy, gy)
+      H[a * 6 + b] = w.m[prod[a % 3][b % 3]];
+    }
+  for (int m = 0; m < 3; ++m) sJ[m] = gx1[m], sJ[3 + m] = gy1[m], sJf[m] = gxf[m], sJf[3 + m] = gyf[m];
+  return ff;
+}
+
+inline __attribute__((always_inline)) bool sample_affine_impl(const BSplineImage& cur, const Subset& q, const Warp& w,
+                                                              const double* ft, const double* gxs, const double* gys,
+                                                              double* sums) {
+  const int N = q.N;
+  const float* c = cur.coefficients();
+  const std::ptrdiff_t cw = cur.width();
+  const double e = N - 1;  // the warped subset is a parallelogram, inside iff its corners are
+  for (int corner = 0; corner < 4; ++corner) {
+    const double dx = q.dx0 + (corner & 1) * e, dy = q.dy0 + (corner >> 1) * e;
+    if (!cur.inside(q.cx + w.a[0] + w.a[1] * dx + w.a[2] * dy, q.cy + w.b[0] + w.b[1] * dx + w.b[2] * dy))
+      return false;
+  }
+  double sg = 0.0, sgg = 0.0, sfg = 0.0, jx[3] = {}, jy[3] = {};
+  for (int i = 0; i < N; ++i) {
+    const double dy = q.dy0 + i;
+    const double xr = q.cx + w.a[0] + w.a[2] * dy, yr = q.cy + w.b[0] + w.b[2] * dy;
+    const int k0 = i * N;
+    double rg = 0.0, rgg = 0.0, rfg = 0.0, x0 = 0.0, x1 = 0.0, y0 = 0.0, y1 = 0.0;
+#pragma omp simd reduction(+ : rg, rgg, rfg, x0, x1, y0, y1)
+    for (int j = 0; j < N; ++j) {
+      const double dx = q.dx0 + j;
+      const double xw = xr + w.a[1] * dx, yw = yr + w.b[1] * dx;
+      const int ix = static_cast<int>(xw), iy = static_cast<int>(yw);  // floor: both are >= 1 here
+      // The 4 x 4 taps in single precision (16 lanes per AVX-512 vector): their rounding, ~1e-5 GL,
+      // is far below any image noise; positions and sums stay in double.
+      float wx[4], wy[4];
+      bspline_weights_f(static_cast<float>(xw - ix), wx);
+      bspline_weights_f(static_cast<float>(yw - iy), wy);
+      const float* p = c + (iy - 1) * cw + (ix - 1);
+      const float r0 = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
+      p += cw;
+      const float r1 = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
+      p += cw;
+      const float r2 = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
+      p += cw;
+      const float r3 = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
+      const double g = wy[0] * r0 + wy[1] * r1 + wy[2] * r2 + wy[3] * r3;
+      rg += g, rgg += g * g, rfg += ft[k0 + j] * g;
+      const double gxg = gxs[k0 + j] * g, gyg = gys[k0 + j] * g;
+      x0 += gxg, x1 += gxg * dx, y0 += gyg, y1 += gyg * dx;
+    }
+    sg += rg, sgg += rgg, sfg += rfg;
+    jx[0] += x0, jx[1] += x1, jx[2] += dy * x0;
+    jy[0] += y0, jy[1] += y1, jy[2] += dy * y0;
+  }
+  sums[0] = sg, sums[1] = sgg, sums[2] = sfg;
+  for (int m = 0; m < 3; ++m) sums[3 + m] = jx[m], sums[6 + m] = jy[m];
+  return true;
+}
+
 // The hot loops, compiled for AVX-512, AVX2 and the baseline and dispatched at run time.
 #define OPTISTRAIN_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
 OPTISTRAIN_CLONES double prepare6(const ImageView& ref, const Subset& q, double* ft, double* J, double* H,
                                   double* sJ, double* sJf) {
-  return prepare_impl<6>(ref, q, ft, J, H, sJ, sJf);
+  const std::size_t n = static_cast<std::size_t>(q.N) * q.N;
+  return prepare_affine_impl(ref, q, ft, J, J + n, H, sJ, sJf);  // J holds the gx and gy planes
 }
 OPTISTRAIN_CLONES double prepare12(const ImageView& ref, const Subset& q, double* ft, double* J, double* H,
                                    double* sJ, double* sJf) {
@@ -198,7 +318,8 @@ OPTISTRAIN_CLONES double prepare12(const ImageView& ref, const Subset& q, double
 }
 OPTISTRAIN_CLONES bool sample6(const BSplineImage& cur, const Subset& q, const Warp& w, const double* ft,
                                const double* J, double* sums) {
-  return sample_impl<6>(cur, q, w, ft, J, sums);
+  const std::size_t n = static_cast<std::size_t>(q.N) * q.N;
+  return sample_affine_impl(cur, q, w, ft, J, J + n, sums);
 }
 OPTISTRAIN_CLONES bool sample12(const BSplineImage& cur, const Subset& q, const Warp& w, const double* ft,
                                 const double* J, double* sums) {

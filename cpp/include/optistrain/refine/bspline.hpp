@@ -23,6 +23,15 @@ inline void bspline_weights(double t, double w[4]) {
   w[3] = t2 * t / 6.0;
 }
 
+// The same in single precision (for the vectorised sampling loops).
+inline void bspline_weights_f(float t, float w[4]) {
+  const float s = 1.0f - t, t2 = t * t, s2 = s * s;
+  w[0] = s2 * s * (1.0f / 6.0f);
+  w[1] = 2.0f / 3.0f - t2 + 0.5f * t2 * t;
+  w[2] = 2.0f / 3.0f - s2 + 0.5f * s2 * s;
+  w[3] = t2 * t * (1.0f / 6.0f);
+}
+
 // Derivatives of the four weights with respect to x.
 inline void bspline_derivative_weights(double t, double d[4]) {
   const double s = 1.0 - t;
