@@ -6,7 +6,8 @@ contribute to the gauge error, against the demo's exact readings.
 For each gauge: max |error| over the 32 frames (µε) of
   * "exact u on grid": the exact displacement field sampled at the grid points, then interpolated
     exactly as for measured data (the interpolation's own bias);
-  * "CSM" / "IC-GN": the tracked displacements with ``refine = "none"`` / ``"icgn"``.
+  * "CSM" / "IC-GN" / "IC-GN quadratic shape": the tracked displacements with ``refine = "none"``,
+    ``"icgn"`` (affine shape function) and ``"icgn"`` with ``shape = "quadratic"``.
 
 Run ``python bench/gauge_fits.py`` (renders the demo into a temporary folder, ~40 s).
 """
@@ -39,22 +40,23 @@ def main() -> None:
         demo.run_demo(out=out, report=False, progress=False, echo=lambda *a: None)
         cfg = read_config(out / "demo.toml")
         tracks = {}
-        for refine in ("none", "icgn"):
-            c = dict(cfg, refine=refine, out=str(out / f"{refine}.h5"))
+        for label, refine, shape in (("CSM", "none", "affine"), ("IC-GN", "icgn", "affine"),
+                                     ("IC-GN quadratic shape", "icgn", "quadratic")):
+            c = dict(cfg, refine=refine, shape=shape, out=str(out / f"{refine}_{shape}.h5"))
             run(c, overwrite=True, progress=False)
-            tracks["CSM" if refine == "none" else "IC-GN"] = load(c["out"])
+            tracks[label] = load(c["out"])
     frames = len(tracks["CSM"])
     nominal, neck, drift = demo.loading(frames)
     fields = [demo.TensileField(float(nominal[t]), float(neck[t]), tuple(drift[t])) for t in range(frames)]
     exact = demo.exact_gauges(fields)
     grid = tracks["CSM"]
     on_grid = replace(grid, u=np.stack([f(grid.points) for f in fields]), status=np.zeros_like(grid.status))
-    print("| gauge | fit | exact u on grid | CSM | IC-GN |")
-    print("|---|---|---|---|---|")
+    print("| gauge | fit | exact u on grid | " + " | ".join(tracks) + " |")
+    print("|---|---|---|" + "---|" * len(tracks))
     for g in demo.GAUGES_PX:
         for fit in ("plane", "quadratic"):
             cells = [np.abs(reading(r, g, fit) - exact[g["name"]]).max() * 1e6
-                     for r in (on_grid, tracks["CSM"], tracks["IC-GN"])]
+                     for r in (on_grid, *tracks.values())]
             print(f"| {g['name']} | {fit} | " + " | ".join(f"{v:.0f}" for v in cells) + " |")
 
 
