@@ -283,3 +283,5 @@ def test_crop_to_points_puts_the_grid_on_another_codes_points():
         crop_to_points((260, 400), pts + 0.5, 27, 35)  # odd blocks have integer centres
     with pytest.raises(ValueError, match="empty"):
         crop_to_points((260, 400), np.zeros((0, 2)), 27, 35)
+    with pytest.raises(ValueError, match="finite"):
+        crop_to_points((260, 400), [[np.nan, 40.0]], 27, 35)

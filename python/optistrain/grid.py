@@ -98,6 +98,8 @@ def crop_to_points(shape: tuple[int, int], points, block: int, step: int) -> tup
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     if pts.size == 0:
         raise ValueError("points is empty")
+    if not np.isfinite(pts).all():
+        raise ValueError("points must be finite")
     rows, cols = shape
     margin = DEFAULT_MARGIN if block + 2 * DEFAULT_MARGIN <= min(rows, cols) else 0
     crop = []
