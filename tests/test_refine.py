@@ -175,3 +175,53 @@ def test_prefilter_rejects_impossible_sigmas(bad):
         optistrain.match(ref, cur, block=32, step=16, search=2, prefilter=bad)
     with pytest.raises(ValueError, match="prefilter"):
         optistrain.track([ref, cur], block=32, step=16, search=2, prefilter=bad, progress=False)
+
+
+def test_one_gauss_newton_step_equals_a_literal_implementation():
+    """One IC-GN step of the affine kernel (moment sums, single-precision taps) against the textbook
+    formulas in numpy: J = grad f . dW/dp, H = J^T J, dp = -H^-1 J^T (f~ - |f~|/|g~| g~),
+    W <- W o W(dp)^-1, the current image sampled by scipy's cubic B-spline. A wrong Hessian entry or
+    parameter order shows up here even where converged results would still agree."""
+    from scipy import ndimage
+
+    G = np.array([[0.012, -0.006], [0.004, -0.009]])
+    field = synthetic.Affine(G, translation=(3.3, -1.7), center=(128, 128))
+    ref, cur = (a.astype(np.float32) for a in synthetic.pair((256, 256), field, noise=1.0, seed=3))
+    coef = ndimage.spline_filter(cur.astype(np.float64), order=3, mode="mirror")
+    centres = np.array([[x, y] for y in (80.0, 128.0, 170.5) for x in (90.0, 131.0, 160.5)])
+    seed_u = synthetic.truth(field, centres) + 0.3
+    seed_g = np.array([[0.01, -0.004], [0.003, -0.006]])
+    R = ref.astype(np.float64)
+    for N in (21, 20):
+        u, status = seed_u.copy(), np.zeros(len(centres), np.uint8)
+        s = refine_settings(N, tolerance=100.0, max_iterations=1, threads=1)
+        _, _, _, params = refine_icgn(ref, cur, centres, u, status, s, gradient=np.repeat(seed_g[None], 9, axis=0))
+        for k, (cx, cy) in enumerate(centres):
+            x0, y0 = int(np.floor(cx - 0.5 * (N - 1) + 0.5)), int(np.floor(cy - 0.5 * (N - 1) + 0.5))
+            jj, ii = np.meshgrid(np.arange(N), np.arange(N))
+            X, Y = (x0 + jj).ravel(), (y0 + ii).ravel()
+            dx, dy = X - cx, Y - cy
+            gx = (R[Y, X - 2] - 8 * R[Y, X - 1] + 8 * R[Y, X + 1] - R[Y, X + 2]) / 12
+            gy = (R[Y - 2, X] - 8 * R[Y - 1, X] + 8 * R[Y + 1, X] - R[Y + 2, X]) / 12
+            J = np.stack([gx, gx * dx, gx * dy, gy, gy * dx, gy * dy], axis=1)
+            ft = R[Y, X] - R[Y, X].mean()
+            W = np.array([[1 + seed_g[0, 0], seed_g[0, 1], seed_u[k, 0]],
+                          [seed_g[1, 0], 1 + seed_g[1, 1], seed_u[k, 1]], [0, 0, 1]])
+            xs = cx + W[0, 0] * dx + W[0, 1] * dy + W[0, 2]
+            ys = cy + W[1, 0] * dx + W[1, 1] * dy + W[1, 2]
+            g = ndimage.map_coordinates(coef, [ys, xs], order=3, prefilter=False)
+            gt = g - g.mean()
+            dq = -np.linalg.solve(J.T @ J, J.T @ (ft - np.linalg.norm(ft) / np.linalg.norm(gt) * gt))
+            W = W @ np.linalg.inv(np.array([[1 + dq[1], dq[2], dq[0]], [dq[4], 1 + dq[5], dq[3]], [0, 0, 1]]))
+            want = [W[0, 2], W[1, 2], W[0, 0] - 1, W[0, 1], W[1, 0], W[1, 1] - 1]
+            np.testing.assert_allclose(params[k, :6], want, atol=1e-6, err_msg=f"N={N}, point {k}")
+
+
+def test_refine_settings_refuse_impossible_values():
+    ref, cur = synthetic.pair((128, 128), noise=1.0, seed=1)
+    with pytest.raises(ValueError, match="refine_tolerance"):
+        optistrain.match(ref, cur, block=32, step=16, search=2, refine="icgn", refine_tolerance=1e-9)
+    with pytest.raises(ValueError, match="only applies with refine"):
+        optistrain.match(ref, cur, block=32, step=16, search=2, shape="quadratic")
+    with pytest.raises(ValueError, match="only applies with refine"):
+        optistrain.track([ref, cur], block=32, step=16, search=2, shape="quadratic", progress=False)

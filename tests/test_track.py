@@ -251,3 +251,39 @@ def test_icgn_track_stays_locked_under_large_strain():
     ok = refined.valid[-1]
     assert ok.mean() > 0.75  # the rest has left the 384 px frame
     np.testing.assert_allclose(refined.gradient[-1][ok].mean(axis=0), [[0.15, 0.0], [0.0, -0.06]], atol=3e-4)
+
+
+def test_resume_a_file_written_before_a_setting_existed(tmp_path):
+    """A results file whose stored settings predate `prefilter` resumes when prefilter is 0 (what it was
+    computed with), and is refused with another value."""
+    import h5py
+    import json
+
+    fields = [synthetic.Translation(0.3 * k, 0.1 * k) for k in range(6)]
+    frames = list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=3))
+    opts = dict(block=32, step=16, search=4, progress=False)
+    whole = optistrain.track(frames, **opts)
+    out = tmp_path / "old.h5"
+    optistrain.track(frames, out=out, callback=lambda t, f: t < 2, **opts)
+    with h5py.File(out, "r+") as h5:
+        settings = json.loads(h5.attrs["settings"])
+        del settings["prefilter"]
+        h5.attrs["settings"] = json.dumps(settings, sort_keys=True)
+    with pytest.raises(ValueError, match="prefilter"):
+        optistrain.track(frames, out=out, resume=True, prefilter=1.0, **opts)
+    resumed = optistrain.track(frames, out=out, resume=True, **opts)
+    np.testing.assert_array_equal(resumed.u, whole.u)
+
+
+def test_a_callback_cannot_change_the_run():
+    fields = [synthetic.uniaxial(0.002 * k, 0.3, center=CENTRE) for k in range(5)]
+    frames = list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=3))
+    opts = dict(block=32, step=16, search=4, update=2, refine="icgn", progress=False)
+
+    def vandal(t, f):
+        f.u[:] = 7.0
+        f.gradient[:] = 0.3
+        f.status[:] = 5
+
+    np.testing.assert_array_equal(optistrain.track(frames, callback=vandal, **opts).gradient,
+                                  optistrain.track(frames, **opts).gradient)

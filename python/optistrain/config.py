@@ -394,6 +394,8 @@ def run(cfg: dict, *, resume: bool = False, overwrite: bool = False, progress: b
         raise ConfigError(f"out: {out} exists; use --resume to continue it or --overwrite to replace it")
     if resume and out.exists():
         stored = stored_config(out)
+        if stored is not None:
+            stored = resolve(stored)  # keys added since it was written take their defaults
         if stored is not None and stored != cfg:
             diff = sorted(k for k in set(stored) | set(cfg) if stored.get(k) != cfg.get(k))
             raise ConfigError(f"cannot resume {out}: the configuration differs from the stored one in {', '.join(diff)}")

@@ -100,6 +100,12 @@ def crop_to_points(shape: tuple[int, int], points, block: int, step: int) -> tup
         raise ValueError("points is empty")
     if not np.isfinite(pts).all():
         raise ValueError("points must be finite")
+    half = (block - 1) / 2.0
+    for axis in (0, 1):  # quick refusals: centres are k + (block - 1) / 2 on a lattice of spacing `step`
+        t = np.unique(pts[:, axis]) - half
+        if not (np.allclose(t, np.round(t)) and np.all(np.round(t - t[0]) % step == 0)):
+            raise ValueError(f"no crop puts a block {block} / step {step} grid on the given {'xy'[axis]} "
+                             f"coordinates: they must be integers + {half:g} spaced by multiples of {step}")
     rows, cols = shape
     margin = DEFAULT_MARGIN if block + 2 * DEFAULT_MARGIN <= min(rows, cols) else 0
     crop = []

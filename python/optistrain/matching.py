@@ -80,6 +80,10 @@ def refine_settings(block: int, shape: str = "affine", tolerance: float = 1e-3, 
     s.block = _positive_int("block", block, 3)
     s.shape = SHAPES[shape]
     s.tolerance = _finite("refine_tolerance", tolerance, 0.0)
+    if s.tolerance < 1e-6:
+        # the affine kernel samples the B-spline taps in single precision: updates below ~1e-7 px
+        # are rounding, so a tighter tolerance would only run into the iteration cap
+        raise ValueError(f"refine_tolerance must be >= 1e-6 px, got {tolerance!r}")
     s.max_iterations = _positive_int("max_iterations", max_iterations)
     s.min_std = _finite("min_std", min_std, 0.0)
     s.min_zncc = _finite("min_zncc", min_zncc)
@@ -252,6 +256,8 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
                          threads)
     if refine not in REFINE:
         raise ValueError(f"refine must be one of {REFINE}, got {refine!r}")
+    if refine is None and shape != "affine":
+        raise ValueError(f"shape={shape!r} only applies with refine='icgn'")
     if refine is not None:
         rsettings = refine_settings(block, shape, refine_tolerance, max_iterations, settings.min_std, min_zncc,
                                     threads=threads)

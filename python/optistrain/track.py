@@ -448,6 +448,8 @@ def _config(shape, block, step, search, update, every, max_displacement, min_qua
         raise ValueError('update="displacement" needs max_displacement (pixels, or mm with scale=)')
     if refine not in REFINE:
         raise ValueError(f"refine must be one of {REFINE}, got {refine!r}")
+    if refine is None and shape_function != "affine":
+        raise ValueError(f"shape={shape_function!r} only applies with refine='icgn'")
     scale = None if scale is None else _finite("scale", scale, 0.0)
     if scale == 0.0:
         raise ValueError("scale (mm/px) must be > 0")
@@ -699,8 +701,9 @@ def track(frames, block: int | None = 32, step: int | None = None, search: int =
             writer.append(u, score, status, base_index, updated, name, stamp, gradient)
             timing["write"] += time.perf_counter() - clock
         if callback is not None:
-            f = Field(points=points, u=u, score=score, status=status, grid_shape=grid_shape, settings=record,
-                      gradient=gradient)
+            # copies: what the callback does to its field cannot reach the tracker's state
+            f = Field(points=points, u=u.copy(), score=score.copy(), status=status.copy(), grid_shape=grid_shape,
+                      settings=dict(record), gradient=None if gradient is None else gradient.copy())
             return callback(t, f) is not False
         return True
 
