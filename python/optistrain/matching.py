@@ -222,7 +222,7 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
         IC-GN shape function: first order (6 parameters) or second order (12).
     refine_tolerance : float
         Convergence threshold on the norm of the parameter update, pixels (displacement change plus
-        gradient change times the half subset size).
+        gradient change times the half subset size); at least 1e-6.
     max_iterations : int
         IC-GN iteration cap; a point not converged by then is ``refine_failed``.
     min_zncc : float
