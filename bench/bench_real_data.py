@@ -124,17 +124,40 @@ def read_gold(k: int) -> np.ndarray:
                          delimiter=",", skip_header=21)
 
 
-def gold_comparison(ref, cur, gold, block, step, method) -> tuple[int, np.ndarray, np.ndarray]:
-    """(n, median |du|,|dv|, p95 |du|,|dv|) of optistrain vs DICe at the DICe points."""
-    rows, cols = crop_to_points(ref.shape, gold[:, :2], block, step)
+def peer_comparison(ref, cur, points, uv, good, block, step, method) -> tuple[int, np.ndarray, np.ndarray]:
+    """(n, median |du|,|dv|, p95 |du|,|dv|) of optistrain against another code's displacements `uv`
+    at its own `points` (full-image px), over the points it marks `good` and we mark ok. Both images are
+    cropped so that our block grid passes exactly through the points (no interpolation)."""
+    rows, cols = crop_to_points(ref.shape, points, block, step)
     f = optistrain.match(ref[rows, cols], cur[rows, cols], block=block, step=step, search=16, **method, **RAW)
     pts = f.points + [cols.start, rows.start]
     index = {(round(x), round(y)): i for i, (x, y) in enumerate(pts)}
-    rows = np.array([index[(int(x), int(y))] for x, y in gold[:, :2]])
-    assert np.allclose(pts[rows], gold[:, :2]), "grid points do not coincide with the DICe points"
-    ok = (gold[:, 7] == 0) & (f.status[rows] == int(optistrain.Status.ok))
-    diff = np.abs(f.u[rows][ok] - gold[ok, 2:4])
+    at = np.array([index[(int(x), int(y))] for x, y in points])
+    assert np.allclose(pts[at], points), "grid points do not coincide with the other code's points"
+    ok = good & (f.status[at] == int(optistrain.Status.ok))
+    diff = np.abs(f.u[at][ok] - uv[ok])
     return int(ok.sum()), np.median(diff, axis=0), np.percentile(diff, 95, axis=0)
+
+
+def gold_comparison(ref, cur, gold, block, step, method) -> tuple[int, np.ndarray, np.ndarray]:
+    """optistrain vs DICe at the DICe points (MATCH = 0 = converged there)."""
+    return peer_comparison(ref, cur, gold[:, :2], gold[:, 2:4], gold[:, 7] == 0, block, step, method)
+
+
+def opencorr_table(step=10) -> list[str]:
+    """Frame 04 vs OpenCorr's FFT-CC + IC-GN (first order, 33 x 33 px subsets) on every 5th of its
+    2 px grid points (our step 10), ZNCC > 0.9 on its side; OpenCorr coordinates + (49, 69) = full image."""
+    d = np.genfromtxt(S12 / "reference_results" / "opencorr" / "oht_cfrp_4_fftcc_icgn1_r16.csv", delimiter=",",
+                      skip_header=1)
+    full = d[:, :2] + (49, 69)
+    sel = ((full[:, 0] - full[:, 0].min()) % step == 0) & ((full[:, 1] - full[:, 1].min()) % step == 0)
+    ref, cur = load(S12 / "images" / "oht_cfrp_00.tiff"), load(S12 / "images" / "oht_cfrp_04.tiff")
+    lines = [r"| method | n (of OpenCorr's) | median \|du\| | median \|dv\| | p95 \|du\| | p95 \|dv\| |",
+             "|---|---|---|---|---|---|"]
+    for label, method in METHODS.items():
+        n, med, p95 = peer_comparison(ref, cur, full[sel], d[sel, 2:4], d[sel, 6] > 0.9, 33, step, method)
+        lines.append(f"| {label} | {n} ({int(sel.sum())}) | {med[0]:.4f} | {med[1]:.4f} | {p95[0]:.4f} | {p95[1]:.4f} |")
+    return lines + [""]
 
 
 def gold_table(frames, blocks=(27, 33), step=35) -> list[str]:
@@ -188,6 +211,12 @@ def main() -> None:
               "Raw values (`outliers=None, smooth=0`), search 16. n = points with DICe MATCH = 0 and our "
               "status ok. |du|, |dv| in px.", ""]
     lines += gold_table(frames)
+    lines += ["## Sample 12 frame 04 vs OpenCorr (IC-GN, subset 33)", "",
+              "OpenCorr's example result (`reference_results/opencorr`, FFT-CC + first-order IC-GN, 33 x 33 px "
+              "subsets, 2 px grid of POIs on a crop; + (49, 69) gives full-image pixels). Every 5th POI in x and y "
+              "(our step 10, block 33, grid passing exactly through them), points with OpenCorr ZNCC > 0.9 and our "
+              "status ok, raw values. |du|, |dv| in px (v is -2.2 ... -4.1 px here).", ""]
+    lines += opencorr_table()
     lines.append(f"Total run time {time.perf_counter() - t0:.0f} s.")
     text = "\n".join(lines) + "\n"
     args.out.parent.mkdir(parents=True, exist_ok=True)

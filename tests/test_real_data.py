@@ -103,3 +103,26 @@ def test_dic_challenge_sample12_icgn_against_dice_gold(k):
     assert ok.mean() > 0.95
     diff = np.abs(f.u[at][ok] - gold[ok, 2:4])
     assert np.all(np.median(diff, axis=0) <= 0.01), np.median(diff, axis=0)
+
+
+def test_dic_challenge_sample12_icgn_against_opencorr():
+    """Frame 04 against OpenCorr's own FFT-CC + IC-GN result (first order, 33 px subsets; its points +
+    (49, 69) = full-image pixels, SOURCE.md), like for like: measured median |du|, |dv| 0.0014 px,
+    p95 0.0036 px over ~1160 points."""
+    folder = shared_data("dicc1_sample12_oht_cfrp")
+    d = np.genfromtxt(folder / "reference_results" / "opencorr" / "oht_cfrp_4_fftcc_icgn1_r16.csv", delimiter=",",
+                      skip_header=1)  # x, y, u, v, u0, v0, ZNCC, ...
+    pts = d[:, :2] + (49, 69)
+    sel = ((pts[:, 0] - pts[:, 0].min()) % 10 == 0) & ((pts[:, 1] - pts[:, 1].min()) % 10 == 0)
+    pts, d = pts[sel], d[sel]
+    ref = tifffile.imread(folder / "images" / "oht_cfrp_00.tiff").astype(np.float64)
+    cur = tifffile.imread(folder / "images" / "oht_cfrp_04.tiff").astype(np.float64)
+    rows, cols = optistrain.grid.crop_to_points(ref.shape, pts, 33, 10)
+    f = optistrain.match(ref[rows, cols], cur[rows, cols], block=33, step=10, search=16, refine="icgn",
+                         outliers=None, smooth=0)
+    index = {(round(x), round(y)): i for i, (x, y) in enumerate(f.points + [cols.start, rows.start])}
+    at = np.array([index[(int(x), int(y))] for x, y in pts])
+    ok = (d[:, 6] > 0.9) & f.valid[at]
+    assert ok.sum() > 1100
+    diff = np.abs(f.u[at][ok] - d[ok, 2:4])
+    assert np.all(np.median(diff, axis=0) < 0.005) and np.all(np.percentile(diff, 95, axis=0) < 0.01)
