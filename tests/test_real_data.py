@@ -73,7 +73,7 @@ def test_dic_challenge_sample1_icgn():
 
 
 def test_dic_challenge_sample2_icgn_with_prefilter():
-    """Sample 2 (dark, noise ~7 GL against a 13 GL image std): with prefilter=1 every point converges
+    """Sample 2 (dark, low contrast: mean 15 GL, std 13 GL): with prefilter=1 every point converges
     in ~5 iterations (without, ~20 % end refine_failed) at 0.145 px RMS, bias < 0.009 px."""
     folder = shared_data("dicc1_sample02")
     ref = tifffile.imread(folder / "trs2_b8_00.tif")
