@@ -46,3 +46,17 @@ def test_vtk_round_trip(run, tmp_path):
         np.testing.assert_allclose(m.point_data["u"][:, :2], data.track.u[t], rtol=0, atol=0)
         np.testing.assert_allclose(m.point_data["von_mises"], data.strain.von_mises[t], rtol=0, atol=0)
         assert m.cells_dict["quad"].shape[0] == (data.track.grid_shape[0] - 1) * (data.track.grid_shape[1] - 1)
+
+
+def test_icgn_run_exports_the_shape_gradient(tmp_path):
+    frames = write_frames(tmp_path / "frames", frames=3)
+    out = tmp_path / "icgn.h5"
+    assert main(["run", "--images", str(frames), "--block", "32", "--step", "16", "--search", "3", "--quiet",
+                 "--refine", "icgn", "--out", str(out)]) == 0
+    assert main(["export", str(out), "--format", "csv", "--out", str(tmp_path / "csv")]) == 0
+    data = load_run(out)
+    header = (tmp_path / "csv" / "frame_0002.csv").read_text(encoding="utf-8").splitlines()[0].split(",")
+    assert header[-4:] == ["dux_dX", "dux_dY", "duy_dX", "duy_dY"]
+    table = np.loadtxt(tmp_path / "csv" / "frame_0002.csv", delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(table[:, -4:], data.result.gradient[2].reshape(-1, 4))
+    assert abs(np.median(table[:, -4]) - 0.005) < 5e-4  # frame 2 of the fixture: 0.5 % along x

@@ -18,7 +18,7 @@ __all__ = ["export_csv", "export_vtk", "frame_table"]
 
 def frame_table(data, t: int) -> tuple[list[str], np.ndarray]:
     """Column names and the (n, k) table of frame t: position, displacement, score, status, validity
-    and strain (µε)."""
+    and strain (µε), and for IC-GN runs the shape-function displacement gradient (dimensionless)."""
     unit = data.units
     sf, tr = data.strain, data.track
     cols = [f"x ({unit})", f"y ({unit})", f"ux ({unit})", f"uy ({unit})", "score", "status", "valid",
@@ -26,6 +26,10 @@ def frame_table(data, t: int) -> tuple[list[str], np.ndarray]:
     table = np.column_stack([data.result.points, data.result.u[t], tr.score[t], tr.status[t],
                              tr.valid[t].astype(int), sf.exx[t] * 1e6, sf.eyy[t] * 1e6, sf.exy[t] * 1e6,
                              sf.e1[t] * 1e6, sf.e2[t] * 1e6, sf.von_mises[t] * 1e6, sf.valid[t].astype(int)])
+    gradient = getattr(data.result, "gradient", None)
+    if gradient is not None:  # IC-GN runs: the shape-function displacement gradient (dimensionless)
+        cols += ["dux_dX", "dux_dY", "duy_dX", "duy_dY"]
+        table = np.column_stack([table, gradient[t].reshape(-1, 4)])
     return cols, table
 
 
@@ -81,6 +85,8 @@ def export_vtk(data, out) -> list[Path]:
                       "valid": tr.valid[t].astype(np.int32), "exx": sf.exx[t], "eyy": sf.eyy[t], "exy": sf.exy[t],
                       "e1": sf.e1[t], "e2": sf.e2[t], "von_mises": sf.von_mises[t],
                       "strain_valid": sf.valid[t].astype(np.int32)}
+        if getattr(data.result, "gradient", None) is not None:  # [dux/dX, dux/dY, duy/dX, duy/dY]
+            point_data["displacement_gradient"] = data.result.gradient[t].reshape(-1, 4)
         path = out / f"frame_{t:04d}.vtu"
         meshio.write(str(path), meshio.Mesh(pts, cells, point_data=point_data), binary=True, compression=None)
         files.append(path)
