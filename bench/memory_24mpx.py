@@ -76,7 +76,9 @@ def child(folder: Path, strategy: str, block: int, step: int, search: int, threa
     was_reset = reset_high_water_mark()
     baseline, baseline_now, baseline_hwm = peak_rss_bytes(), current_rss_bytes(), vm_hwm_bytes()
     t0 = time.perf_counter()
-    f = optistrain.match(ref, cur, block=block, step=step, search=search, strategy=strategy, threads=threads)
+    base, _, refine = strategy.partition("+")  # e.g. "propagate+icgn": with IC-GN refinement
+    f = optistrain.match(ref, cur, block=block, step=step, search=search, strategy=base, threads=threads,
+                         refine=refine or None)
     seconds = time.perf_counter() - t0
     peak, peak_hwm = peak_rss_bytes(), vm_hwm_bytes()
 
@@ -127,12 +129,12 @@ def print_report(rows) -> None:
     print(f"\n{r0['shape'][0]}x{r0['shape'][1]} px ({r0['shape'][0] * r0['shape'][1] / 1e6:.0f} Mpx) {r0['dtype']}, "
           f"block {r0['block']} step {r0['step']} search ±{r0['search']}, {r0['points']} points; "
           f"two images as float32: {r0['images_float32_mib']:.0f} MiB")
-    head = (f"{'strategy':<10s} {'time s':>7s} {'baseline MiB':>12s} {'peak MiB':>9s} {'match MiB':>10s} "
+    head = (f"{'strategy':<15s} {'time s':>7s} {'baseline MiB':>12s} {'peak MiB':>9s} {'match MiB':>10s} "
             f"{'(VmHWM)':>8s} {'budget MiB':>10s} {'of budget':>9s} {'RMS px':>7s}")
     print(head)
     print("-" * len(head))
     for r in rows:
-        print(f"{r['strategy']:<10s} {r['time_s']:7.2f} {r['baseline_maxrss_mib']:12.0f} {r['peak_maxrss_mib']:9.0f} "
+        print(f"{r['strategy']:<15s} {r['time_s']:7.2f} {r['baseline_maxrss_mib']:12.0f} {r['peak_maxrss_mib']:9.0f} "
               f"{r['match_peak_mib']:10.0f} {r['match_peak_vmhwm_mib']:8.0f} {r['budget_mib']:10.0f} "
               f"{r['fraction_of_budget']:9.2f} {r['rms_px']:7.4f}")
     reset = "reset to the current RSS" if all(r["hwm_reset"] for r in rows) else "NOT reset (clear_refs refused)"
@@ -148,7 +150,8 @@ def parse_args(argv=None):
     p.add_argument("--step", type=int, default=32)
     p.add_argument("--search", type=int, default=16)
     p.add_argument("--threads", type=int)
-    p.add_argument("--strategies", default="full,propagate")
+    p.add_argument("--strategies", default="full,propagate,propagate+icgn",
+                   help="comma-separated; a '+icgn' suffix adds the IC-GN refinement")
     p.add_argument("--quick", action="store_true", help="CI smoke run: 600x900 px, nothing written")
     p.add_argument("--json", type=Path, help="default bench/results/memory_24mpx.json (not with --quick)")
     p.add_argument("--child", type=Path, help=argparse.SUPPRESS)
