@@ -126,3 +126,22 @@ def test_dic_challenge_sample12_icgn_against_opencorr():
     assert ok.sum() > 1100
     diff = np.abs(f.u[at][ok] - d[ok, 2:4])
     assert np.all(np.median(diff, axis=0) < 0.005) and np.all(np.percentile(diff, 95, axis=0) < 0.01)
+
+
+def test_dic_challenge_star_quadratic_shape_resolves_short_periods():
+    """DIC Challenge 2.0 Star (v = 0.5 px cos(2 pi (y - 250) / p(x)), p = 10 + 0.0725 x px): along the
+    centre row the true v is 0.5 px. At periods 32-54 px a 21 px affine subset reads ~64 % of it, a
+    second-order one ~97 % (bench/results/star.md)."""
+    folder = shared_data("dicc2_star5_pyvale")
+    ref = tifffile.imread(folder / "DIC_Challenge_Star_Noise_Ref.tiff").astype(np.float64)
+    cur = tifffile.imread(folder / "DIC_Challenge_Star_Noise_Def.tiff").astype(np.float64)
+    targets = np.array([[x, 250.0] for x in range(300, 620, 10)])   # p = 32 ... 55 px
+    rows, cols = optistrain.grid.crop_to_points(ref.shape, targets, 21, 10)
+    response = {}
+    for shape in ("affine", "quadratic"):
+        f = optistrain.match(ref[rows, cols], cur[rows, cols], block=21, step=10, search=3, refine="icgn",
+                             shape=shape, outliers=None, smooth=0)
+        pts = f.points + [cols.start, rows.start]
+        on = (np.abs(pts[:, 1] - 250.0) < 1e-9) & (pts[:, 0] >= 300) & (pts[:, 0] < 600) & f.valid
+        response[shape] = f.u[on, 1].mean() / 0.5
+    assert response["quadratic"] > 0.93 and response["affine"] < 0.75
