@@ -78,6 +78,9 @@ struct Subset {
   double cx, cy, dx0, dy0;
 };
 
+// The generic kernels, for any number of parameters P, straight from the definitions: the build
+// uses them for the second-order shape (P = 12); the affine shape (P = 6) has the faster moment
+// kernels below, which tests/test_refine.py checks against a literal implementation.
 // Builds f~ (returns sum f~^2), J, the lower triangle of H and the sums of J and J f~ over the subset.
 template <int P>
 inline __attribute__((always_inline)) double prepare_impl(const ImageView& ref, const Subset& q, double* ft,
