@@ -159,8 +159,12 @@ def test_prefilter_on_noisy_low_contrast_images():
     field = synthetic.Translation(0.35, -0.2)
     ref, cur = synthetic.pair((320, 320), field=field, noise=4.0, seed=4, background=5, contrast=40)
     runs = {}
-    for pf in (0.0, 1.0):
-        f = optistrain.match(ref, cur, search=4, prefilter=pf, **RAW)
+    from optistrain.matching import RefinementWarning
+
+    with pytest.warns(RefinementWarning):
+        raw = optistrain.match(ref, cur, search=4, **RAW)
+    pre = optistrain.match(ref, cur, search=4, prefilter=1.0, **RAW)
+    for pf, f in ((0.0, raw), (1.0, pre)):
         runs[pf] = (f, rms(f.u[f.valid] - synthetic.truth(field, f.points[f.valid])))
     (raw, e_raw), (pre, e_pre) = runs[0.0], runs[1.0]
     assert pre.valid.all() and pre.settings["prefilter"] == 1.0
@@ -225,3 +229,19 @@ def test_refine_settings_refuse_impossible_values():
         optistrain.match(ref, cur, block=32, step=16, search=2, shape="quadratic")
     with pytest.raises(ValueError, match="only applies with refine"):
         optistrain.track([ref, cur], block=32, step=16, search=2, shape="quadratic", progress=False)
+
+
+def test_noisy_images_warn_towards_prefilter():
+    from optistrain.matching import RefinementWarning
+
+    field = synthetic.Translation(0.35, -0.2)
+    ref, cur = synthetic.pair((320, 320), field=field, noise=4.0, seed=4, background=5, contrast=40)
+    with pytest.warns(RefinementWarning, match="prefilter"):
+        optistrain.match(ref, cur, search=4, **RAW)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RefinementWarning)
+        optistrain.match(ref, cur, search=4, prefilter=1.0, **RAW)          # the remedy: no warning
+        clean = synthetic.pair((320, 320), field=field, noise=1.0, seed=4)
+        optistrain.match(*clean, search=4, **RAW)                          # clean images: no warning

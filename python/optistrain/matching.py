@@ -4,6 +4,8 @@ assembles the :class:`~optistrain.Field`."""
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from . import _core
@@ -138,6 +140,28 @@ def refine_icgn(ref: np.ndarray, cur, centres: np.ndarray, u: np.ndarray, status
     grad = params[:, 2:6].reshape(-1, 2, 2).copy()
     grad[active == 0] = 0.0
     return grad, iterations, zncc, params
+
+
+def warn_if_refinement_struggles(iterations: np.ndarray, status: np.ndarray) -> bool:
+    """Warn (RefinementWarning) when IC-GN needed a median of 10 or more iterations: the mark of
+    images whose noise dominates their texture gradients, where ``prefilter`` helps (DIC Challenge
+    Sample 2: median 25 raw, 5 with prefilter=1). Failures alone are not the sign (holes, edges and
+    decorrelated regions fail too, and a blur does not help there)."""
+    refined = iterations > 0
+    if not refined.any():
+        return False
+    slow = float(np.median(iterations[refined]))
+    if slow < 10:
+        return False
+    failed = float(np.mean(status[refined] == int(_core.Status.refine_failed)))
+    warnings.warn(f"IC-GN needed a median {slow:.0f} iterations ({100 * failed:.0f} % of the points failed): the "
+                  "images look noisy for their texture; try prefilter=1.0 (a Gaussian blur of both images)",
+                  RefinementWarning, stacklevel=3)
+    return True
+
+
+class RefinementWarning(UserWarning):
+    """IC-GN refinement struggled on these images (see :func:`warn_if_refinement_struggles`)."""
 
 
 def match(ref, cur, block: int | None = None, step: int | None = None, search: int = 16, *,
@@ -296,6 +320,8 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
     if refine is not None:
         grad, iterations, zncc, _ = refine_icgn(ref, cur, centres, u, status, rsettings)
         extra = dict(gradient=grad, iterations=iterations, zncc=zncc)
+        if prefilter == 0:
+            warn_if_refinement_struggles(iterations, status)
 
     if outliers is not None:
         replace_outliers_arrays(u, status, grid_shape, outliers, factor=outlier_factor, floor=outlier_floor,
