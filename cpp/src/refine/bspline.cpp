@@ -84,11 +84,7 @@ double BSplineImage::value(double x, double y) const {
   bspline_weights(x - fx, wx);
   bspline_weights(y - fy, wy);
   const float* p = c_.data() + (static_cast<std::ptrdiff_t>(fy) - 1) * width_ + static_cast<std::ptrdiff_t>(fx) - 1;
-  double v = 0.0;
-  for (int i = 0; i < 4; ++i, p += width_) {
-    v += wy[i] * (wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3]);
-  }
-  return v;
+  return bspline_kernel(p, width_, wx, wy);
 }
 
 void BSplineImage::value_gradient(double x, double y, double* v, double* gx, double* gy) const {

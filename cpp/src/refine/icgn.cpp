@@ -168,15 +168,7 @@ inline __attribute__((always_inline)) bool sample_impl(const BSplineImage& cur, 
       double wx[4], wy[4];
       bspline_weights(xw - ix, wx);
       bspline_weights(yw - iy, wy);
-      const float* p = c + (iy - 1) * cw + (ix - 1);
-      const double r0 = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
-      p += cw;
-      const double r1 = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
-      p += cw;
-      const double r2 = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
-      p += cw;
-      const double r3 = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
-      const double g = wy[0] * r0 + wy[1] * r1 + wy[2] * r2 + wy[3] * r3;
+      const double g = bspline_kernel(c + (iy - 1) * cw + (ix - 1), cw, wx, wy);
       sg += g;
       sgg += g * g;
       sfg += ft[kk] * g;
@@ -284,17 +276,9 @@ inline __attribute__((always_inline)) bool sample_affine_impl(const BSplineImage
       // The 4 x 4 taps in single precision (16 lanes per AVX-512 vector): their rounding, ~1e-5 GL,
       // is far below any image noise; positions and sums stay in double.
       float wx[4], wy[4];
-      bspline_weights_f(static_cast<float>(xw - ix), wx);
-      bspline_weights_f(static_cast<float>(yw - iy), wy);
-      const float* p = c + (iy - 1) * cw + (ix - 1);
-      const float r0 = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
-      p += cw;
-      const float r1 = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
-      p += cw;
-      const float r2 = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
-      p += cw;
-      const float r3 = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
-      const double g = wy[0] * r0 + wy[1] * r1 + wy[2] * r2 + wy[3] * r3;
+      bspline_weights(static_cast<float>(xw - ix), wx);
+      bspline_weights(static_cast<float>(yw - iy), wy);
+      const double g = bspline_kernel(c + (iy - 1) * cw + (ix - 1), cw, wx, wy);
       rg += g, rgg += g * g, rfg += ft[k0 + j] * g;
       const double gxg = gxs[k0 + j] * g, gyg = gys[k0 + j] * g;
       x0 += gxg, x1 += gxg * dx, y0 += gyg, y1 += gyg * dx;

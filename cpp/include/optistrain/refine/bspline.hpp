@@ -8,28 +8,31 @@
 #pragma once
 
 #include <cmath>
+#include <cstddef>
 #include <vector>
 
 #include "optistrain/image_view.hpp"
 
 namespace optistrain::refine {
 
-// Weights of the four B-spline nodes floor(x) - 1 .. floor(x) + 2 at fraction t = x - floor(x).
-inline void bspline_weights(double t, double w[4]) {
-  const double s = 1.0 - t, t2 = t * t, s2 = s * s;
-  w[0] = s2 * s / 6.0;
-  w[1] = 2.0 / 3.0 - t2 + 0.5 * t2 * t;
-  w[2] = 2.0 / 3.0 - s2 + 0.5 * s2 * s;
-  w[3] = t2 * t / 6.0;
+// Weights of the four B-spline nodes floor(x) - 1 .. floor(x) + 2 at fraction t = x - floor(x),
+// in double or (for the vectorised sampling loops) single precision.
+template <class T>
+inline void bspline_weights(T t, T w[4]) {
+  const T s = T(1) - t, t2 = t * t, s2 = s * s;
+  w[0] = s2 * s / T(6);
+  w[1] = T(2) / T(3) - t2 + T(0.5) * t2 * t;
+  w[2] = T(2) / T(3) - s2 + T(0.5) * s2 * s;
+  w[3] = t2 * t / T(6);
 }
 
-// The same in single precision (for the vectorised sampling loops).
-inline void bspline_weights_f(float t, float w[4]) {
-  const float s = 1.0f - t, t2 = t * t, s2 = s * s;
-  w[0] = s2 * s * (1.0f / 6.0f);
-  w[1] = 2.0f / 3.0f - t2 + 0.5f * t2 * t;
-  w[2] = 2.0f / 3.0f - s2 + 0.5f * s2 * s;
-  w[3] = t2 * t * (1.0f / 6.0f);
+// The 4 x 4 kernel sum_i wy[i] sum_j wx[j] c[i][j] over coefficients c starting at `p` (the node
+// floor(x) - 1, floor(y) - 1), rows `stride` floats apart.
+template <class T>
+inline T bspline_kernel(const float* p, std::ptrdiff_t stride, const T wx[4], const T wy[4]) {
+  T r[4];
+  for (int i = 0; i < 4; ++i, p += stride) r[i] = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
+  return wy[0] * r[0] + wy[1] * r[1] + wy[2] * r[2] + wy[3] * r[3];
 }
 
 // Derivatives of the four weights with respect to x.
