@@ -42,7 +42,7 @@ import numpy as np
 import tifffile
 
 import optistrain
-from optistrain.grid import crop_to_points
+from optistrain.grid import crop_to_points, indices_of
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 OUT = Path(__file__).resolve().parent / "results" / "real_data.md"
@@ -130,10 +130,7 @@ def peer_comparison(ref, cur, points, uv, good, block, step, method) -> tuple[in
     cropped so that our block grid passes exactly through the points (no interpolation)."""
     rows, cols = crop_to_points(ref.shape, points, block, step)
     f = optistrain.match(ref[rows, cols], cur[rows, cols], block=block, step=step, search=16, **method, **RAW)
-    pts = f.points + [cols.start, rows.start]
-    index = {(round(x), round(y)): i for i, (x, y) in enumerate(pts)}
-    at = np.array([index[(int(x), int(y))] for x, y in points])
-    assert np.allclose(pts[at], points), "grid points do not coincide with the other code's points"
+    at = indices_of(f.points + [cols.start, rows.start], points)
     ok = good & (f.status[at] == int(optistrain.Status.ok))
     diff = np.abs(f.u[at][ok] - uv[ok])
     return int(ok.sum()), np.median(diff, axis=0), np.percentile(diff, 95, axis=0)

@@ -39,9 +39,8 @@ def centre_row(ref, cur, block: int, method: dict):
     rows, cols = optistrain.grid.crop_to_points(ref.shape, targets, block, 10)
     f = optistrain.match(ref[rows, cols], cur[rows, cols], block=block, step=10, search=3, outliers=None, smooth=0,
                          **method)
-    pts = f.points + [cols.start, rows.start]
-    row = np.abs(pts[:, 1] - 250.0) < 1e-9
-    return pts[row, 0], f.u[row, 1], f.valid[row]
+    at = optistrain.grid.indices_of(f.points + [cols.start, rows.start], targets)
+    return targets[:, 0], f.u[at, 1], f.valid[at]
 
 
 def resolution(x: np.ndarray, response: np.ndarray) -> float:

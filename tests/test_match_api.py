@@ -271,7 +271,7 @@ def test_tiny_image_with_one_block():
 
 
 def test_crop_to_points_puts_the_grid_on_another_codes_points():
-    from optistrain.grid import block_grid, crop_to_points
+    from optistrain.grid import block_grid, crop_to_points, indices_of
 
     xs, ys = 61 + 35 * np.arange(8), 40 + 35 * np.arange(5)
     pts = np.array([(x, y) for y in ys for x in xs], dtype=np.float64)
@@ -279,6 +279,10 @@ def test_crop_to_points_puts_the_grid_on_another_codes_points():
     centres, _ = block_grid((rows.stop - rows.start, cols.stop - cols.start), 27, 35)
     shifted = {(x + cols.start, y + rows.start) for x, y in centres}
     assert all((x, y) in shifted for x, y in pts)
+    at = indices_of(centres + [cols.start, rows.start], pts)
+    np.testing.assert_array_equal(centres[at] + [cols.start, rows.start], pts)
+    with pytest.raises(ValueError, match="not one of the points"):
+        indices_of(centres, [[0.25, 0.0]])
     with pytest.raises(ValueError, match="no crop"):
         crop_to_points((260, 400), pts + 0.5, 27, 35)  # odd blocks have integer centres
     with pytest.raises(ValueError, match="empty"):

@@ -97,8 +97,7 @@ def test_dic_challenge_sample12_icgn_against_dice_gold(k):
     rows, cols = optistrain.grid.crop_to_points(ref.shape, gold[:, :2], 27, 35)
     f = optistrain.match(ref[rows, cols], cur[rows, cols], block=27, step=35, search=16, refine="icgn",
                          outliers=None, smooth=0)
-    index = {(round(x), round(y)): i for i, (x, y) in enumerate(f.points + [cols.start, rows.start])}
-    at = np.array([index[(int(x), int(y))] for x, y in gold[:, :2]])
+    at = optistrain.grid.indices_of(f.points + [cols.start, rows.start], gold[:, :2])
     ok = (gold[:, 7] == 0) & f.valid[at]
     assert ok.mean() > 0.95
     diff = np.abs(f.u[at][ok] - gold[ok, 2:4])
@@ -120,8 +119,7 @@ def test_dic_challenge_sample12_icgn_against_opencorr():
     rows, cols = optistrain.grid.crop_to_points(ref.shape, pts, 33, 10)
     f = optistrain.match(ref[rows, cols], cur[rows, cols], block=33, step=10, search=16, refine="icgn",
                          outliers=None, smooth=0)
-    index = {(round(x), round(y)): i for i, (x, y) in enumerate(f.points + [cols.start, rows.start])}
-    at = np.array([index[(int(x), int(y))] for x, y in pts])
+    at = optistrain.grid.indices_of(f.points + [cols.start, rows.start], pts)
     ok = (d[:, 6] > 0.9) & f.valid[at]
     assert ok.sum() > 1100
     diff = np.abs(f.u[at][ok] - d[ok, 2:4])
@@ -141,7 +139,6 @@ def test_dic_challenge_star_quadratic_shape_resolves_short_periods():
     for shape in ("affine", "quadratic"):
         f = optistrain.match(ref[rows, cols], cur[rows, cols], block=21, step=10, search=3, refine="icgn",
                              shape=shape, outliers=None, smooth=0)
-        pts = f.points + [cols.start, rows.start]
-        on = (np.abs(pts[:, 1] - 250.0) < 1e-9) & (pts[:, 0] >= 300) & (pts[:, 0] < 600) & f.valid
-        response[shape] = f.u[on, 1].mean() / 0.5
+        at = optistrain.grid.indices_of(f.points + [cols.start, rows.start], targets[targets[:, 0] < 600])
+        response[shape] = f.u[at][f.valid[at], 1].mean() / 0.5
     assert response["quadratic"] > 0.93 and response["affine"] < 0.75

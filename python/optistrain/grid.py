@@ -126,3 +126,19 @@ def crop_to_points(shape: tuple[int, int], points, block: int, step: int) -> tup
                              f"{'y' if axis else 'x'} coordinates")
         crop.append(slice(*best))
     return crop[0], crop[1]
+
+
+def indices_of(points, targets) -> np.ndarray:
+    """Index in `points` (n, 2) of each target (m, 2) position, which must be one of them exactly
+    (to 1e-6 px): the companion of :func:`crop_to_points` (``points`` = a field's points plus the
+    crop's offset). Raises ValueError naming a target that is not a point."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    tgt = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+    index = {(round(x, 6), round(y, 6)): i for i, (x, y) in enumerate(pts)}
+    out = np.empty(len(tgt), dtype=np.int64)
+    for k, (x, y) in enumerate(tgt):
+        i = index.get((round(x, 6), round(y, 6)))
+        if i is None:
+            raise ValueError(f"target {k} ({x:g}, {y:g}) is not one of the points")
+        out[k] = i
+    return out
