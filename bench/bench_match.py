@@ -39,7 +39,7 @@ import cv2
 import numpy as np
 import optistrain
 from optistrain import synthetic
-from optistrain.grid import block_grid
+from optistrain.analysis.grid import block_grid
 
 BLOCK, STEP, SEARCH = 32, 16, 16  # pixels: the common matching setting of every block method
 K = 0.2                           # CSM weight of the NMSE term (optistrain's default)

@@ -42,7 +42,7 @@ import numpy as np
 import tifffile
 
 import optistrain
-from optistrain.grid import crop_to_points, indices_of
+from optistrain.analysis.grid import crop_to_points, indices_of
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 OUT = Path(__file__).resolve().parent / "results" / "real_data.md"

@@ -17,8 +17,9 @@ import time
 import numpy as np
 
 import optistrain
-from optistrain import _core, synthetic
-from optistrain.matching import refine_icgn, refine_settings
+from optistrain import synthetic
+from optistrain.native import core as _core
+from optistrain.analysis.refinement import refine_icgn, refine_settings
 
 
 def rms(e):

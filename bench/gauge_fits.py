@@ -21,10 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from optistrain import demo
-from optistrain.config import read_config, run
-from optistrain.gauges import extensometer, strain_gauge
-from optistrain.results import load
+from optistrain.app import demo
+from optistrain.app.run import run
+from optistrain.app.run_config import read_config
+from optistrain.analysis.gauges import extensometer, strain_gauge
+from optistrain.io.results_file import load
 
 
 def reading(result, g: dict, fit: str) -> np.ndarray:

@@ -113,7 +113,7 @@ def test_match_with_calibration_undistorts_first():
 def test_to_mm_carries_the_shape_gradient_through_a_perspective_plane():
     """to_mm maps an IC-GN gradient F to J(x) F J(X)^-1: checked against central differences of the
     mapped motion X -> H(X + u(X)) for an affine pixel field under a tilted-plane homography."""
-    from optistrain.field import Field
+    from optistrain.data.field import Field
 
     c = optistrain.Calibration()
     c.homography = np.array([[0.05, 0.002, 1.0], [0.001, 0.049, 2.0], [2e-5, 3e-5, 1.0]])

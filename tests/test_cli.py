@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 
 import optistrain
-from optistrain import config, synthetic
-from optistrain.cli import main
+from optistrain import synthetic
+from optistrain.app import run_config as config
+from optistrain.app.cli import main
+from optistrain.app.run import load_run
 
 SHAPE = (128, 192)
 
@@ -47,8 +49,8 @@ def test_run_from_flags_stores_config_and_repeats(frames, tmp_path, capsys):
     stored = config.stored_config(out)
     assert stored["block"] == 16 and stored["gauges"][0]["name"] == "E1" and stored["images"] == str(frames)
     # Strain and gauges are stored beside the displacements, equal to what the run data computes.
-    strain, gauges = optistrain.results.read_derived(out)
-    data = config.load_run(out)
+    strain, gauges = optistrain.io.results_file.read_derived(out)
+    data = load_run(out)
     np.testing.assert_array_equal(strain["small_exx"], data.strain.exx)
     np.testing.assert_array_equal(gauges["E1"], np.atleast_1d(data.gauges["E1"]))
     assert strain["small_exx"].shape == optistrain.load(out).valid.shape
@@ -86,7 +88,7 @@ def test_run_with_icgn_and_shape_strain(frames, tmp_path, capsys):
     t = optistrain.load(out)
     assert t.gradient.shape == (5, len(t.points), 2, 2)
     assert t.settings["refine"] == "icgn" and t.settings["prefilter"] == 0.5
-    data = config.load_run(out)
+    data = load_run(out)
     assert data.strain.method == "shape"
     exx = [data.strain.mean(data.strain.exx)[k] for k in range(5)]
     np.testing.assert_allclose(exx, 0.0025 * np.arange(5), atol=2e-4)
@@ -134,8 +136,8 @@ def test_user_errors_are_one_line(frames, tmp_path, capsys):
         (("run", "--images", tmp_path / "missing"), "no such folder or file"),
         (("run", "--images", empty), "no image files"),
         (("run", "--images", broken, "--out", tmp_path / "b.h5"), "b_0.png"),
-        (("run", bad_toml), "unknown key 'blok'"),
-        (("run", "--images", frames, "--block", 2), "block must be an integer >= 3"),
+        (("run", bad_toml), "unknown option 'blok'"),
+        (("run", "--images", frames, "--block", 2), "block must be an integer from 3 to 4096"),
         (("run", "--images", frames, "--calibration", tmp_path / "nocal.json"), "calibration: no such file"),
         (("run", "--images", frames, "--gauge", "name=E1 type=extensometer a=1"), "two numbers"),
         (("run",), "give a configuration file"),
@@ -167,7 +169,7 @@ def test_verbose_shows_the_traceback(tmp_path):
 
 
 def test_calibrate_command(tmp_path, capsys):
-    from optistrain import demo
+    from optistrain.app import demo
 
     paths = []
     for k, (r, t) in enumerate(demo.board_poses()):

@@ -6,39 +6,42 @@ import tomllib
 
 import pytest
 
-from optistrain import config
-from optistrain.cli import build_parser
+from optistrain.app import run_config as config
+from optistrain.app.cli import build_parser
+from optistrain.settings import OPTION, Settings
 
 
 def test_defaults_and_paths(tmp_path):
     cfg = config.resolve({"images": "frames", "calibration": "cal.json"}, tmp_path)
-    assert cfg["block"] == 32 and cfg["search"] == 4 and cfg["update"] == "auto" and cfg["gauges"] == []
+    # block and search left to the data (by image size; 4 px around the prediction when tracking)
+    assert cfg["block"] is None and cfg["search"] is None and cfg["update"] == "auto" and cfg["gauges"] == []
+    assert cfg["preset"] == "default"
     assert cfg["images"] == str((tmp_path / "frames").resolve())
     assert cfg["out"] == str((tmp_path / "results.h5").resolve())
-    assert set(cfg) == {o.key for o in config.OPTIONS}
+    assert set(cfg) == set(OPTION) | {"preset"}
 
 
 @pytest.mark.parametrize("values, message", [
-    ({"images": "f", "blok": 16}, "unknown key 'blok' (did you mean 'block'?)"),
-    ({"images": "f", "block": "16"}, "block must be an integer >= 3"),
-    ({"images": "f", "block": 2}, "block must be an integer >= 3"),
+    ({"images": "f", "blok": 16}, "unknown option 'blok' (did you mean 'block'?)"),
+    ({"images": "f", "block": "16"}, "block must be an integer from 3 to 4096"),
+    ({"images": "f", "block": 2}, "block must be an integer from 3 to 4096"),
     ({"images": "f", "search": 1.5}, "search must be an integer"),
     ({"images": "f", "update": "sometimes"}, "update must be one of 'auto'"),
     ({"images": "f", "update": 0}, "update must be one of"),
-    ({"images": "f", "strain_window": 4}, "strain_window must be an integer >= 3, odd"),
+    ({"images": "f", "strain_window": 4}, "strain_window must be an integer from 3 to 101, odd"),
     ({"images": "f", "strain_measure": "true"}, "strain_measure must be one of 'small', 'green', 'log'"),
     ({"images": "f", "roi": [10, 10, 5, 20]}, "roi must be"),
     ({"images": "f", "update": "displacement"}, "needs max_displacement"),
     ({"images": "f", "strain_method": "shape"}, "needs refine = 'icgn'"),
     ({"images": "f", "refine": "lucas-kanade"}, "refine must be one of"),
-    ({"images": "f", "shape": "quadratic"}, "shape only applies with refine"),
+    ({"images": "f", "shape": "quadratic"}, "shape = 'quadratic' only applies with refine"),
     ({"images": "f", "prefilter": -1.0}, "prefilter must be"),
     ({"images": "f", "load": "l.csv"}, "load needs area"),
     ({"block": 16}, "images is required"),
     ({"images": "f", "gauges": [{"name": "E1", "type": "extensometer", "a": [0, 0]}]}, "gauges[0].b is required"),
     ({"images": "f", "gauges": [{"name": "E1", "type": "rosette"}]}, "gauges[0].type must be one of"),
     ({"images": "f", "gauges": [{"name": "E1", "type": "extensometer", "a": [0, 0], "b": [1, 0], "lenght": 3}]},
-     "unknown key 'lenght' in gauges[0]"),
+     "unknown option 'lenght' in gauges[0]"),
     ({"images": "f", "gauges": [{"name": "E1", "type": "extensometer", "a": [0, 0], "b": [1, 0], "width": 3}]},
      "gauges[0].width does not apply to a extensometer"),
     ({"images": "f", "gauges": [{"name": "G", "type": "strain_gauge", "center": [0, 0], "length": 3}] * 2},
@@ -72,7 +75,7 @@ def test_toml_round_trip(tmp_path):
 
 def test_every_option_is_a_flag_with_its_help():
     text = build_parser()._subparsers._group_actions[0].choices["run"].format_help()
-    for o in config.OPTIONS:
+    for o in OPTION.values():
         flag = "--gauge" if o.key == "gauges" else "--" + o.key.replace("_", "-")
         assert flag in text, o.key
     assert "strain window: grid points per side" in text and "odd" in text

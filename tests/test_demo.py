@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from optistrain.demo import run_demo
+from optistrain.app.demo import run_demo
 
 
 def test_demo_gauges_match_the_truth(tmp_path):

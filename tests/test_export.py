@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from optistrain.cli import main
-from optistrain.config import load_run
+from optistrain.app.cli import main
+from optistrain.app.run import load_run
 from test_cli import write_frames
 
 

@@ -9,7 +9,7 @@ import tifffile
 
 import optistrain
 from optistrain import synthetic
-from optistrain.frames import FrameError, read_frames, to_grey
+from optistrain.io.frames import FrameError, read_frames, to_grey
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +52,7 @@ def test_16bit_png_and_tiff_stack(tmp_path, frames8):
     assert len(src) == 12 and src.name(4) == "stack.tif[page 4]"
     read = frames_of(stack)
     assert read[5].dtype == np.uint16 and all(np.array_equal(a, b) for a, b in zip(read, frames16))
-    t = optistrain.track(stack, progress=False)
+    t = optistrain.track(stack, block=32, progress=False)
     err = t.u[-1] - synthetic.truth(fields[-1], t.points)
     assert np.sqrt(np.mean(np.sum(err[t.valid[-1]] ** 2, axis=1))) < 0.05
 
@@ -109,7 +109,7 @@ def test_bad_frames_named(tmp_path, frames8):
     for k, f in enumerate(frames[:5]):
         cv2.imwrite(str(tmp_path / f"a{k}.png"), f)
     (tmp_path / "a3.png").write_bytes(b"\x89PNG garbage")
-    with pytest.raises(FrameError, match=r"frame 3 \(a3.png\): could not be read"):
+    with pytest.raises(FrameError, match=r"frame 3 \(a3.png\): .*cannot decode"):
         frames_of(tmp_path)
     cv2.imwrite(str(tmp_path / "a3.png"), frames[3][:100])
     with pytest.raises(FrameError, match=r"frame 3 \(a3.png\): shape \(100, 160\) differs"):

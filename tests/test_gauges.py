@@ -8,7 +8,7 @@ import pytest
 
 import optistrain
 from optistrain import synthetic
-from optistrain.grid import block_grid
+from optistrain.analysis.grid import block_grid
 from conftest import GridResult as Result
 
 

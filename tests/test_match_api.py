@@ -271,7 +271,7 @@ def test_tiny_image_with_one_block():
 
 
 def test_crop_to_points_puts_the_grid_on_another_codes_points():
-    from optistrain.grid import block_grid, crop_to_points, indices_of
+    from optistrain.analysis.grid import block_grid, crop_to_points, indices_of
 
     xs, ys = 61 + 35 * np.arange(8), 40 + 35 * np.arange(5)
     pts = np.array([(x, y) for y in ys for x in xs], dtype=np.float64)

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 import optistrain
-from optistrain import _core, synthetic
-from optistrain.matching import refine_icgn, refine_settings
+from optistrain import synthetic
+from optistrain.native import core as _core
+from optistrain.analysis.refinement import refine_icgn, refine_settings
 from conftest import rms
 
 SHIFTS = np.linspace(0.0, 1.0, 11)
@@ -159,7 +160,7 @@ def test_prefilter_on_noisy_low_contrast_images():
     field = synthetic.Translation(0.35, -0.2)
     ref, cur = synthetic.pair((320, 320), field=field, noise=4.0, seed=4, background=5, contrast=40)
     runs = {}
-    from optistrain.matching import RefinementWarning
+    from optistrain.analysis.refinement import RefinementWarning
 
     with pytest.warns(RefinementWarning):
         raw = optistrain.match(ref, cur, search=4, **RAW)
@@ -232,7 +233,7 @@ def test_refine_settings_refuse_impossible_values():
 
 
 def test_noisy_images_warn_towards_prefilter():
-    from optistrain.matching import RefinementWarning
+    from optistrain.analysis.refinement import RefinementWarning
 
     field = synthetic.Translation(0.35, -0.2)
     ref, cur = synthetic.pair((320, 320), field=field, noise=4.0, seed=4, background=5, contrast=40)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from optistrain.cli import main
+from optistrain.app.cli import main
 from test_cli import write_frames
 
 

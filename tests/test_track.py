@@ -48,19 +48,20 @@ def test_tensile_auto_accuracy(tensile):
 def test_policies_base_indices(tensile):
     frames, fields = tensile
     frames = frames[:12]
-    first = optistrain.track(frames, update="first", progress=False)
+    first = optistrain.track(frames, update="first", block=32, progress=False)
     assert np.all(first.base == 0) and not first.updated.any()
-    chain = optistrain.track(frames, update="previous", progress=False)
+    chain = optistrain.track(frames, update="previous", block=32, progress=False)
     assert list(chain.base) == [0] + list(range(11))
-    every = optistrain.track(frames, update=4, progress=False)
+    every = optistrain.track(frames, update=4, block=32, progress=False)
     assert list(every.base) == [0, 0, 0, 0, 0, 4, 4, 4, 4, 8, 8, 8]
-    disp = optistrain.track(frames, update="displacement", max_displacement=1.5, progress=False)
+    disp = optistrain.track(frames, update="displacement", max_displacement=1.5, block=32, progress=False)
     moved = disp.updated.nonzero()[0]
     assert len(moved) >= 2
     for t in moved:  # each update happened when some point had moved >= 1.5 px since the base
         b = disp.base[t]
         assert np.linalg.norm(disp.u[t] - disp.u[b], axis=1)[disp.valid[t]].max() >= 1.5
-    mm = optistrain.track(frames, update="displacement", max_displacement=0.015, scale=0.01, progress=False)
+    mm = optistrain.track(frames, update="displacement", max_displacement=0.015, scale=0.01, block=32,
+                          progress=False)
     assert np.array_equal(mm.base, disp.base) and mm.scale == 0.01
     for t in (first, every, disp):
         assert final_rms(t, fields[:12]) < 0.05
@@ -154,7 +155,7 @@ def test_dic_challenge_sample15_eulerian_truth():
     folder = shared_data("dicc1_sample15")
     table = np.genfromtxt(folder / "CommandedDisplacementLineCut.csv", delimiter=",", names=True)
     files = [str(folder / n) for n in ("Reference.tif", "P200_K50_N2.tif", "P200_K400_N2.tif")]
-    t = optistrain.track(optistrain.frames.ImageFolder(files, "sample 15"), block=32, step=32, search=12,
+    t = optistrain.track(optistrain.io.frames.ImageFolder(files, "sample 15"), block=32, step=32, search=12,
                          update="first", progress=False)
     rows = np.arange(len(table))
     for frame, column in ((1, "k50"), (2, "k400")):
@@ -170,7 +171,7 @@ def test_dic_challenge_sample15_eulerian_truth():
 
 
 def test_calibration_scale_and_record(tensile):
-    from optistrain.calibration import Calibration
+    from optistrain.analysis.calibration import Calibration
 
     frames = tensile[0][:8]
     cal = Calibration.from_scale(0.01)   # 0.01 mm/px, no lens model: frames are used as they are

@@ -11,6 +11,8 @@ import os
 import h5py
 import numpy as np
 
+from ..data.track_result import Track
+
 FORMAT = "optistrain.track"
 FORMAT_VERSION = 1
 _PER_FRAME = ("u", "score", "status", "base", "updated", "frame_name", "timestamp")
@@ -138,8 +140,7 @@ def _check_format(h5: h5py.File, path) -> None:
 
 
 def read_track(h5: h5py.File, complete: bool | None = None):
-    """Read a :class:`~optistrain.track.Track` from an open results file, up to the last complete frame."""
-    from .track import Track
+    """Read a :class:`~optistrain.Track` from an open results file, up to the last complete frame."""
 
     _check_format(h5, h5.filename)
     a = h5.attrs
@@ -185,7 +186,7 @@ def load(path):
 
 # Settings added after the first release of the format, with the value that runs stored before them
 # were computed with: a stored run without the key is resumable when the key has this value now.
-_ADDED_SETTINGS = {"prefilter": 0.0}
+_ADDED_SETTINGS = {"prefilter": 0.0, "strategy": "full"}
 
 
 def check_resumable(previous, settings: dict, source: str, length: int | None) -> None:
@@ -204,17 +205,6 @@ def resume_base(previous) -> int:
     """Index of the base image for the frame after the last stored one."""
     last = len(previous) - 1
     return last if bool(previous.updated[last]) else int(previous.base[last])
-
-
-def base_quality(previous, base_index: int) -> float | None:
-    """Matching quality of the first stored frame matched against `base_index` (None: none yet)."""
-    from .track import _quality
-
-    later = np.flatnonzero((previous.base == base_index) & (np.arange(len(previous)) > base_index))
-    if later.size == 0:
-        return None
-    t = int(later[0])
-    return _quality(previous.score[t], previous.status[t])
 
 
 # --------------------------------------------------------------------------- derived results

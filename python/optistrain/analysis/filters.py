@@ -7,8 +7,8 @@ import dataclasses
 
 import numpy as np
 
-from . import _core
-from .field import Field
+from ..native import core
+from ..data.field import Field
 
 OUTLIER_METHODS = ("rms", "median")
 
@@ -29,10 +29,10 @@ def replace_outliers_arrays(u: np.ndarray, status: np.ndarray, grid_shape: tuple
     """
     rows, cols = grid_shape
     if method == "rms":
-        return _core.replace_anomalous_rms(u, status, rows, cols, _finite("factor", factor),
+        return core.replace_anomalous_rms(u, status, rows, cols, _finite("factor", factor),
                                            _finite("floor", floor), int(min_neighbours))
     if method == "median":
-        return _core.replace_normalized_median(u, status, rows, cols, _finite("threshold", threshold),
+        return core.replace_normalized_median(u, status, rows, cols, _finite("threshold", threshold),
                                                _finite("eps", eps), int(min_neighbours))
     raise ValueError(f"method must be one of {OUTLIER_METHODS}, got {method!r}")
 
@@ -77,5 +77,5 @@ def smooth(field: Field, sigma: float = 0.5) -> Field:
     and holes. Invalid points are neither used nor changed; ``sigma=0`` returns a copy.
     """
     u = field.u.copy()
-    _core.gaussian_smooth(u, field.status, *field.grid_shape, _finite("sigma", sigma))
+    core.gaussian_smooth(u, field.status, *field.grid_shape, _finite("sigma", sigma))
     return dataclasses.replace(field, u=u)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field as dataclass_field
 
 import numpy as np
 
-from . import _core
+from ..native import core
 from .strain import as_frames
 
 __all__ = ["Gauges", "extensometer", "strain_gauge"]
@@ -62,7 +62,7 @@ def _fibres(result, starts: np.ndarray, ends: np.ndarray, window: int, what: str
     values = np.zeros(T)
     ok = np.zeros(T, dtype=bool)
     for t in range(T):
-        u, good = _core.interpolate_displacement(f.points, f.u[t], f.valid[t], rows, cols, int(window), query,
+        u, good = core.interpolate_displacement(f.points, f.u[t], f.valid[t], rows, cols, int(window), query,
                                                  FITS[fit])
         if not good.all():
             continue

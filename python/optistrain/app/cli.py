@@ -14,24 +14,29 @@ from pathlib import Path
 
 import numpy as np
 
+from ..analysis.calibration import calibrate
+from ..analysis.matching import MATCH_EXTRA, MATCH_SECTIONS, match
+from ..io.export import export_csv, export_vtk
+from ..io.frames import FrameError
+from ..io.grey import IMAGE_EXTENSIONS, ImageReadError, read_image
+from ..settings import OPTION, OPTIONS, SECTIONS
+from ..version import __version__
+from .demo import run_demo
+from .report import write_report
+from .run import load_run, roi_mask, run, load_calibration
+from .run_config import GAUGE_KEY, GAUGE_KEYS, PRESETS, ConfigError, read_config, resolve
+
 
 class UserError(Exception):
     """An error in what the user asked for, reported as one line."""
 
 
 def read_grey(path: str) -> np.ndarray:
-    """Read an 8/16-bit image file as a 2-D grey array (colour: OpenCV's BGR-to-grey weights)."""
-    import cv2
-
-    p = Path(path)
-    if not p.is_file():
-        raise UserError(f"no such image file: {path}")
-    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise UserError(f"cannot read {path} as an image")
-    if img.ndim == 3:
-        img = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2GRAY)
-    return img
+    """An image file as a 2-D grey array (:func:`optistrain.io.grey.read_image`), or a UserError."""
+    try:
+        return read_image(path)
+    except ImageReadError as exc:
+        raise UserError(str(exc)) from None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -39,19 +44,18 @@ def read_grey(path: str) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 def cmd_demo(args) -> int:
-    from .demo import run_demo
-
     run_demo(out=args.out, frames=args.frames, progress=not args.quiet)
     return 0
 
 
 def cmd_match(args) -> int:
-    from .matching import match
-
     ref, cur = read_grey(args.ref), read_grey(args.cur)
-    refine = None if args.refine == "none" else args.refine
-    f = match(ref, cur, block=args.block, step=args.step, search=args.search, strategy=args.strategy,
-              refine=refine, shape=args.shape, prefilter=args.prefilter)
+    keys = [o.key for name in MATCH_SECTIONS for o in OPTIONS[name]] + list(MATCH_EXTRA)
+    given = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
+    calibration = load_calibration({"calibration": args.calibration, "scale": None}) if args.calibration else None
+    roi = roi_mask(args.roi, ref.shape) if args.roi is not None else None
+    f = match(ref, cur, PRESETS[args.preset or "default"](), roi=roi, calibration=calibration, **given)
+    refine = f.settings["refine"]
     header = "x_px,y_px,ux_px,uy_px,score,status"
     table = np.column_stack([f.points, f.u, f.score, f.status])
     if refine is not None:  # the shape-function gradient and the IC-GN diagnostics per point
@@ -86,14 +90,11 @@ def _positive(text: str) -> float:
 
 
 def cmd_calibrate(args) -> int:
-    from .calibration import calibrate
-
     files = []
     for item in args.images:
         p = Path(item)
         if p.is_dir():
-            files += sorted(str(f) for f in p.iterdir() if f.suffix.lower() in (".png", ".tif", ".tiff", ".bmp",
-                                                                             ".jpg", ".jpeg"))
+            files += sorted(str(f) for f in p.iterdir() if f.suffix.lower() in IMAGE_EXTENSIONS)
         else:
             files.append(item)
     if not files:
@@ -117,9 +118,9 @@ def cmd_calibrate(args) -> int:
 
 
 def _config_from_args(args) -> dict:
-    from .config import OPTIONS, ConfigError, read_config, resolve
-
-    given = {o.key: getattr(args, o.key) for o in OPTIONS if getattr(args, o.key, None) is not None}
+    given = {key: getattr(args, key) for key in OPTION if getattr(args, key, None) is not None}
+    if args.preset is not None:
+        given["preset"] = args.preset
     if args.gauge:
         given["gauges"] = [_parse_gauge(text) for text in args.gauge]
     if args.config:
@@ -136,8 +137,6 @@ def _config_from_args(args) -> dict:
 
 def _parse_gauge(text: str) -> dict:
     """``--gauge "name=E1 type=extensometer a=10,20 b=60,20"`` -> a gauges table."""
-    from .config import GAUGE_KEY, ConfigError
-
     out = {}
     for item in text.replace(";", " ").split():
         if "=" not in item:
@@ -162,8 +161,6 @@ def _parse_gauge(text: str) -> dict:
 
 
 def cmd_run(args) -> int:
-    from .config import load_run, run
-
     cfg = _config_from_args(args)
     tr = run(cfg, resume=args.resume, overwrite=args.overwrite, progress=not args.quiet)
     print(f"{len(tr)} frames tracked ({tr.grid_shape[0]}x{tr.grid_shape[1]} grid, "
@@ -177,9 +174,6 @@ def cmd_run(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from .config import load_run
-    from .report import write_report
-
     data = load_run(args.results)
     out = Path(args.out) if args.out else Path(args.results).with_suffix("").parent / (
         Path(args.results).stem + "_report")
@@ -189,9 +183,6 @@ def cmd_report(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from .config import load_run
-    from .export import export_csv, export_vtk
-
     data = load_run(args.results)
     out = Path(args.out) if args.out else Path(args.results).parent / (Path(args.results).stem + f"_{args.format}")
     files = export_csv(data, out) if args.format == "csv" else export_vtk(data, out)
@@ -204,34 +195,39 @@ def cmd_export(args) -> int:
 # ---------------------------------------------------------------------------------------------
 
 def _flag_type(opt):
-    kind = opt.kind
-    if kind == "int":
-        return int
-    if kind == "float":
-        return float
-    return str
+    return {"int": int, "float": float}.get(opt.kind, str)
 
 
-def _add_run_options(p: argparse.ArgumentParser) -> None:
-    """One flag per configuration key of :data:`optistrain.config.OPTIONS`."""
-    from .config import GAUGE_KEYS, OPTIONS
+def _add_option(group, o, required_ok: bool = True) -> None:
+    """The flag of one option of the settings model, with its help, allowed values and default."""
+    help_text = f"{o.help}; {o.allowed()}" + (f", {o.unit}" if o.unit else "") + f" (default: {o.describe_default()})"
+    help_text = help_text.replace("%", "%%")
+    if o.kind == "bool":
+        group.add_argument(o.flag, dest=o.key, action=argparse.BooleanOptionalAction, default=None, help=help_text)
+    elif o.kind == "roi":
+        group.add_argument(o.flag, dest=o.key, type=_roi_arg, metavar="X0,Y0,X1,Y1|MASK", help=help_text)
+    else:
+        group.add_argument(o.flag, dest=o.key, type=_flag_type(o), metavar=o.kind.upper(), help=help_text)
 
-    group = p.add_argument_group("run options (the same keys as in the TOML configuration)")
-    for o in OPTIONS:
-        flag = "--" + o.key.replace("_", "-")
-        default = "" if o.default in (None, []) else f" (default {o.default})"
-        allowed = o.allowed()
-        if o.kind == "gauges":
-            keys = ", ".join(g.key for g in GAUGE_KEYS)
-            p.add_argument("--gauge", action="append", metavar="'name=E1 type=extensometer a=X,Y b=X,Y'",
-                           help=f"a virtual gauge, as key=value items ({keys}); repeat for more")
-            continue
-        if o.kind == "roi":
-            group.add_argument(flag, dest=o.key, type=_roi_arg, metavar="X0,Y0,X1,Y1|MASK",
-                               help=f"{o.help}: {allowed}")
-            continue
-        group.add_argument(flag, dest=o.key, type=_flag_type(o), metavar=o.kind.upper(),
-                           help=f"{o.help}; {allowed}{default}")
+
+def _add_settings_options(p: argparse.ArgumentParser, sections, extra=()) -> None:
+    """One flag per option of the settings model's `sections` (and the options named in `extra`)."""
+    p.add_argument("--preset", choices=tuple(PRESETS), default=None,
+                   help="the settings the other options override: 'default' (the best measured choice) or "
+                        "'paper' (the paper's method exactly)")
+    for name in sections:
+        group = p.add_argument_group(f"{name} options ({SECTIONS[name].__doc__.splitlines()[0].rstrip('.')})")
+        for o in OPTIONS[name]:
+            if o.kind == "gauges":
+                keys = ", ".join(g.key for g in GAUGE_KEYS)
+                group.add_argument("--gauge", action="append", metavar="'name=E1 type=extensometer a=X,Y b=X,Y'",
+                                   help=f"a virtual gauge, as key=value items ({keys}); repeat for more")
+                continue
+            _add_option(group, o)
+    if extra:
+        group = p.add_argument_group("execution")
+        for key in extra:
+            _add_option(group, OPTION[key])
 
 
 def _roi_arg(text: str):
@@ -248,6 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="optistrain", description="Displacement and strain fields of strength "
                                      "tests from camera images, by block matching.")
     parser.add_argument("--verbose", action="store_true", help="show tracebacks on errors")
+    parser.add_argument("--version", action="version", version=f"optistrain {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     demo = sub.add_parser("demo", help="render a synthetic tensile test and run the whole pipeline on it")
@@ -268,7 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="track a sequence into a results file (from a TOML configuration or flags)")
     run.add_argument("config", nargs="?", help="TOML configuration file, or a results file to repeat its run")
-    _add_run_options(run)
+    _add_settings_options(run, tuple(SECTIONS))
     run.add_argument("--resume", action="store_true", help="continue the run stored in the results file")
     run.add_argument("--overwrite", action="store_true", help="replace an existing results file")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -291,22 +288,16 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("match", help="displacement field between two images, as CSV")
     m.add_argument("ref", help="reference image file")
     m.add_argument("cur", help="current (deformed) image file")
-    m.add_argument("--block", type=int, help="block side, px (default by image size)")
-    m.add_argument("--step", type=int, help="grid step, px (default block/2)")
-    m.add_argument("--search", type=int, default=16, help="search half-width, px (default 16)")
-    m.add_argument("--strategy", choices=("full", "propagate"), default="full")
-    m.add_argument("--refine", choices=("none", "icgn"), default="none",
-                   help="sub-pixel refinement: none (the paper's method) or icgn (adds gradient, iterations, zncc)")
-    m.add_argument("--shape", choices=("affine", "quadratic"), default="affine", help="IC-GN shape function")
-    m.add_argument("--prefilter", type=float, default=0.0, help="Gaussian blur sigma of both images, px (0: off)")
+    m.add_argument("--roi", type=_roi_arg, metavar="X0,Y0,X1,Y1|MASK",
+                   help="region of interest: [x0, y0, x1, y1] px or the path of a mask image (non-zero = inside)")
+    m.add_argument("--calibration", help="calibration JSON written by 'optistrain calibrate' (undistortion)")
+    _add_settings_options(m, MATCH_SECTIONS, MATCH_EXTRA)
     m.add_argument("--out", help="CSV file to write (default: standard output)")
     m.set_defaults(run=cmd_match)
     return parser
 
 
 def main(argv=None) -> int:
-    from .frames import FrameError
-
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

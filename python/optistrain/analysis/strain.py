@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _core
+from ..native import core
 
 METHODS = ("fit", "differences", "shape")
-MEASURES = {"small": _core.StrainMeasure.small, "green": _core.StrainMeasure.green, "log": _core.StrainMeasure.log}
+MEASURES = {"small": core.StrainMeasure.small, "green": core.StrainMeasure.green, "log": core.StrainMeasure.log}
 
 __all__ = ["StrainField", "StrainTensor", "strain", "as_frames"]
 
@@ -297,8 +297,8 @@ def strain(result, window: int = 5, *, method: str = "fit", measure: str = "smal
         if shape_gradient is not None:
             g, ok = shape_gradient[t], f.valid[t]
         else:
-            g, ok = _core.strain_gradient(f.points, f.u[t], f.valid[t], rows, cols, window, method == "differences")
-        tens, prin, ok = _core.strain_measures(g, ok, MEASURES[measure])
+            g, ok = core.strain_gradient(f.points, f.u[t], f.valid[t], rows, cols, window, method == "differences")
+        tens, prin, ok = core.strain_measures(g, ok, MEASURES[measure])
         grad[t], tensors[t], principal[t], valid[t] = g, tens, prin, ok.astype(bool)
     grad[~valid] = 0.0
     if not f.sequence:

@@ -1,15 +1,8 @@
 """Frame sources for long sequences (method.md §6): folders of images, multi-page TIFF files,
 videos and in-memory sequences, read lazily so that memory stays bounded by a few frames.
 
-Every source yields 2-D grey-level frames. Colour frames are converted by one rule:
-
-* a frame whose colour channels are all equal (a grey image stored as colour, e.g. by a video
-  codec) is taken as that channel, exactly, in its own dtype;
-* otherwise grey = 0.299 R + 0.587 G + 0.114 B (ITU-R BT.601 luma, OpenCV's ``COLOR_BGR2GRAY``
-  weights), returned as float32 on the frame's grey-level scale (0-255 for 8-bit, 0-65535 for
-  16-bit). An alpha channel is ignored.
-
-Grey frames keep their dtype (uint8, uint16, float32 or float64).
+Every source yields 2-D grey-level frames, colour converted by the one rule of
+:mod:`optistrain.io.grey` (BT.601 luma); grey frames keep their dtype.
 """
 
 from __future__ import annotations
@@ -22,10 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-IMAGE_EXTENSIONS = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg")
-TIFF_EXTENSIONS = (".tif", ".tiff")
+from .grey import IMAGE_EXTENSIONS, TIFF_EXTENSIONS, ImageReadError, read_image, to_grey
+
 VIDEO_EXTENSIONS = (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg")
-_LUMA_RGB = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
 
 class FrameError(ValueError):
@@ -47,30 +39,6 @@ class FrameError(ValueError):
 def natural_key(text: str) -> list:
     """Sort key for natural order: ``img2.png`` before ``img10.png``."""
     return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", text)]
-
-
-def to_grey(img: np.ndarray, channel_order: str = "RGB") -> np.ndarray:
-    """Convert a frame to 2-D grey levels by the module's rule (see the module docstring).
-
-    Parameters
-    ----------
-    img : ndarray
-        (H, W) grey or (H, W, C) colour frame, C = 1, 3 or 4.
-    channel_order : {"RGB", "BGR"}
-        Order of the colour channels (OpenCV decodes to BGR).
-    """
-    img = np.asarray(img)
-    if img.ndim == 2:
-        return img
-    if img.ndim != 3 or img.shape[2] not in (1, 3, 4):
-        raise ValueError(f"expected a (H, W) grey or (H, W, 3|4) colour frame, got shape {img.shape}")
-    if img.shape[2] == 1:
-        return img[:, :, 0]
-    colour = img[:, :, :3]
-    if np.array_equal(colour[:, :, 0], colour[:, :, 1]) and np.array_equal(colour[:, :, 0], colour[:, :, 2]):
-        return np.ascontiguousarray(colour[:, :, 0])
-    weights = _LUMA_RGB if channel_order == "RGB" else _LUMA_RGB[::-1]
-    return np.tensordot(colour.astype(np.float32), weights, axes=([2], [0]))
 
 
 class FrameSource:
@@ -144,23 +112,6 @@ class FrameSource:
         return frame
 
 
-def _read_image_file(path: str) -> np.ndarray | None:
-    """One image file as an array (grey or RGB order), or None when it cannot be decoded."""
-    if path.lower().endswith(TIFF_EXTENSIONS):
-        import tifffile
-
-        try:
-            return tifffile.imread(path, key=0)
-        except Exception:  # noqa: BLE001 - any decoding failure is "unreadable"
-            return None
-    import cv2
-
-    img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
-    if img is not None and img.ndim == 3:
-        img = to_grey(img, "BGR")
-    return img
-
-
 class ImageFolder(FrameSource):
     """Image files (PNG, TIFF, BMP, JPEG; 8- or 16-bit) in natural sort order.
 
@@ -202,12 +153,18 @@ class ImageFolder(FrameSource):
     def name(self, index: int) -> str:
         return os.path.basename(self.files[index])
 
+    def _load(self, index: int) -> np.ndarray:
+        try:
+            return read_image(self.files[index])
+        except ImageReadError as err:
+            raise FrameError(index, self.name(index), str(err)) from None
+
     def read(self, index: int) -> np.ndarray:
-        return self._check(index, self.name(index), _read_image_file(self.files[index]))
+        return self._check(index, self.name(index), self._load(index))
 
     def _items(self, start):
         for index in range(start, len(self.files)):
-            yield self.name(index), float("nan"), _read_image_file(self.files[index])
+            yield self.name(index), float("nan"), self._load(index)
 
 
 class TiffStack(FrameSource):

@@ -26,9 +26,9 @@ import enum
 
 import numpy as np
 
-from . import _core
+from ..native import core
 
-Status = enum.IntEnum("Status", {name: int(v) for name, v in _core.Status.__members__.items()})
+Status = enum.IntEnum("Status", {name: int(v) for name, v in core.Status.__members__.items()})
 Status.__doc__ = __doc__
 
 VALID_CODES = (int(Status.ok), int(Status.replaced))

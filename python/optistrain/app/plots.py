@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..io.frames import read_frames
+
 __all__ = ["vectors", "deformed_grid", "field_map", "quality_map", "gauge_curves", "stress_strain", "animate",
            "MAPS"]
 
@@ -37,8 +39,6 @@ def _plt():
 
 def frame_image(data, t: int):
     """Frame t as matched (undistorted with the run's calibration), or None if it cannot be read."""
-    from .frames import read_frames
-
     images = data.cfg.get("images")
     if not images:
         return None

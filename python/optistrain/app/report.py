@@ -12,7 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..data.status import Status
 from . import plots
+from .run import read_load
+from .run_config import to_toml
 
 __all__ = ["write_report", "quality_stats"]
 
@@ -25,8 +28,6 @@ def quality_stats(data) -> list[tuple[str, str]]:
     score = tr.score[:, act] if act.any() else tr.score
     frac = valid.mean(axis=1)
     vs = score[valid]
-    from .status import Status
-
     codes = tr.status[:, act] if act.any() else tr.status
     counts = {s.name: int(np.count_nonzero(codes == int(s))) for s in Status}
     rows = [("frames", f"{len(tr)} ({'complete' if tr.complete else 'incomplete'})"),
@@ -93,8 +94,6 @@ def write_report(data, out, frame: int | None = None, animate: str = "gif") -> P
     animate : {"gif", "mp4", "none"}
         Animation of the von Mises map over the sequence, written beside the page.
     """
-    from .config import read_load, to_toml
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     T = len(data.track)

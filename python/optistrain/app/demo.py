@@ -20,7 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from . import synthetic
+from .. import synthetic
+from ..analysis import calibration as calib
+from ..analysis.calibration import calibrate
+from ..io.grey import read_image as read_grey
+from .report import write_report
+from .run import load_run, run
+from .run_config import read_config, resolve, to_toml
 
 W, H = 800, 400                      # frame size, px
 K = np.array([[1000.0, 0.0, 400.8], [0.0, 1000.0, 199.1], [0.0, 0.0, 1.0]])
@@ -244,8 +250,6 @@ def write_scene(out: Path, frames: int = 32, seed: int = 0, echo=print) -> dict:
 
 
 def write_config(out: Path, frames_dir: Path, area: float) -> Path:
-    from .config import resolve, to_toml
-
     cfg = resolve({"images": str(frames_dir), "roi": "roi.png", "block": 32, "step": 16, "search": 4,
                    "update": "auto", "refine": "icgn", "calibration": "cal.json", "fps": FPS, "load": "load.csv",
                    "area": round(area, 4), "strain_window": 5, "gauges": gauges_mm(), "out": "results.h5"}, out)
@@ -274,9 +278,6 @@ def run_demo(out: str | Path | None = None, frames: int = 32, seed: int = 0, ech
         ``exact`` and ``measured`` gauge readings (name -> (T,) dimensionless), ``rms_cal`` (px),
         ``paths`` (results file, report), ``times`` (s per step).
     """
-    from . import calibration as calib
-    from .config import load_run, read_config, run
-
     out = Path("optistrain-demo" if out is None else out).resolve()
     times = {}
     clock = time.perf_counter()
@@ -309,8 +310,6 @@ def run_demo(out: str | Path | None = None, frames: int = 32, seed: int = 0, ech
 
     report_path = None
     if report:
-        from .report import write_report
-
         clock = time.perf_counter()
         report_path = write_report(data, out / "report")
         times["report"] = time.perf_counter() - clock
@@ -340,9 +339,6 @@ def run_demo(out: str | Path | None = None, frames: int = 32, seed: int = 0, ech
 
 def calibrate_files(paths, board, square, plane=None):
     """Calibration from image files (and the plane scale from one view on the specimen plane)."""
-    from .calibration import calibrate
-    from .cli import read_grey
-
     cal = calibrate([read_grey(str(p)) for p in paths], board=board, square=square)
     if plane is not None:
         cal.set_plane(read_grey(str(plane)), board, square)

@@ -1,0 +1,219 @@
+"""Two-image matching (method.md §2-§5): CSM integer search, Gaussian sub-pixel fit, optional
+IC-GN refinement, vector post-processing. The computation is in the C++ core; this module resolves
+the settings against the images, calls the core and assembles the :class:`~optistrain.Field`."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..data.field import Field
+from ..native import core, match_struct, propagation_struct
+from ..settings import SEARCH_PAIR, Settings, check_section_keys
+from ..settings.docs import options_section
+from .filters import replace_outliers_arrays
+from .grid import block_grid, default_block, inside_roi
+from .images import as_pair, as_roi, brightness_map, prefilter as gaussian_prefilter
+from .refinement import refine_icgn, refine_struct_for, warn_if_refinement_struggles
+
+__all__ = ["MATCH_SECTIONS", "default_min_std", "match", "match_settings", "similarity_map"]
+
+# The options match() takes: its own sections and the thread count of the run section.
+MATCH_SECTIONS = ("match", "refine")
+MATCH_EXTRA = ("threads",)
+
+
+def match_settings(settings: Settings | None, overrides: dict, where: str = "match") -> Settings:
+    """`settings` (default: ``Settings.default()``) with keyword overrides, validated."""
+    if settings is None:
+        settings = Settings.default()
+    elif not isinstance(settings, Settings):
+        raise TypeError(f"settings must be an optistrain.Settings (e.g. Settings.paper()), got "
+                        f"{type(settings).__name__}; give other options by name (e.g. block=32)")
+    check_section_keys(overrides, MATCH_SECTIONS, where, MATCH_EXTRA)
+    return settings.replace(**overrides)
+
+
+def default_min_std(ref: np.ndarray) -> float:
+    """Texture threshold: 0.3 % of the reference image's grey-level range (0.77 levels for 8-bit)."""
+    lo, hi = np.percentile(ref[::4, ::4], [0.5, 99.5])  # a subsample is plenty for a range
+    return 0.003 * float(hi - lo)
+
+
+def resolved_geometry(shape: tuple[int, int], s: Settings, default_search: int) -> tuple[int, int, int]:
+    """Block, step and search (px) of `s` for images of `shape`: the ``None`` defaults resolved."""
+    m = s.match
+    block = default_block(shape) if m.block is None else m.block
+    step = max(1, block // 2) if m.step is None else m.step
+    search = default_search if m.search is None else m.search
+    if block > min(shape):
+        raise ValueError(f"block ({block} px) does not fit in the images ({shape[1]} x {shape[0]} px)")
+    return block, step, search
+
+
+def settings_record(s: Settings, block: int, step: int, search: int, min_std: float, roi: bool) -> dict:
+    """The settings of a result as stored with it (results files, ``Field.settings``)."""
+    m, r = s.match, s.refine
+    record = dict(block=block, step=step, search=search, k=m.k, subpixel=m.subpixel, fit_window=m.fit_window,
+                  shift_iterations=m.shift_iterations, normalize=m.normalize, strategy=m.strategy,
+                  outliers=m.outliers, smooth=m.smooth, min_std=min_std, min_score=m.min_score, roi=roi,
+                  refine=r.refine, prefilter=m.prefilter)
+    if r.refine is not None:
+        record.update(shape=r.shape, refine_tolerance=r.refine_tolerance, max_iterations=r.max_iterations,
+                      min_zncc=r.min_zncc)
+    return record
+
+
+def _checked_int(name: str, value, minimum: int) -> int:
+    from_model = Settings.default().replace(**{name: value})[name]
+    if from_model is None or from_model < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return from_model
+
+
+def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centres=None, calibration=None,
+          **options) -> Field:
+    """Measure the displacement field between two images by block matching.
+
+    Blocks of ``block`` x ``block`` pixels on a grid of spacing ``step`` in `ref` are searched for in
+    `cur` over every integer displacement within ``±search`` pixels, scored with the combined
+    similarity metric CSM = R / (1 + k NMSE); the integer peak is refined by a 2-D Gaussian
+    Levenberg-Marquardt fit (and, with ``refine="icgn"``, by IC-GN with a shape function);
+    anomalous vectors are replaced and the field is smoothed (``../shared/docs/method.md`` §2-§5).
+
+    Parameters
+    ----------
+    ref, cur : (H, W) ndarray
+        Reference and current images: uint8, uint16, float32 or float64, same shape.
+    settings : optistrain.Settings, optional
+        All options at once, e.g. ``Settings.paper()`` (the paper's method exactly); default
+        ``Settings.default()``. Options given by name below override it.
+    roi : (H, W) bool ndarray, optional
+        Region of interest: only blocks whose centre pixel is in it are measured; the others get
+        status ``outside``.
+    search_centres : (n, 2) array_like, optional
+        Per-point integer displacement (pixels) each search window is centred on (a prediction);
+        rounded to integers. Default zero. Only with ``strategy="full"``.
+    calibration : optistrain.Calibration, optional
+        Both images are undistorted with it before matching (method.md §1 step 3). Points and
+        displacements stay in pixels of the undistorted image; ``calibration.to_mm(field)`` maps
+        them onto the specimen plane. Its description is stored in ``settings["calibration"]``.
+    **options
+        Any option of the ``match`` and ``refine`` sections of the settings model, and ``threads``
+        (listed under Other Parameters).
+
+    Returns
+    -------
+    Field
+        Points, displacements (pixels), CSM scores and status codes; with ``refine="icgn"`` also
+        the displacement gradient (n, 2, 2), IC-GN iterations and ZNCC per point.
+
+    Notes
+    -----
+    ``strategy="propagate"`` searches the whole window at a few seeds only, then each point within
+    ``±local_search`` of its best-scoring matched neighbour's displacement, with a full search
+    where the score collapses (below ``collapse`` times the neighbour's): much faster, the same
+    result wherever the field is continuous.
+
+    With ``refine="icgn"`` each point's CSM estimate (status ``ok`` or ``fit_failed``) seeds an
+    inverse-compositional Gauss-Newton refinement on the zero-normalised SSD (insensitive to
+    brightness gain and offset), the current image sampled by cubic B-spline interpolation.
+    Converged points become ``ok``; points whose refinement diverges, leaves the image or loses
+    texture keep their CSM estimate and are flagged ``refine_failed``. The image-shift refinement
+    (``shift_iterations``) is not used then. Outlier replacement and smoothing apply afterwards as
+    usual; use ``outliers=None, smooth=0`` for raw pointwise values. The outlier rules are those of
+    :func:`optistrain.filters.replace_outliers`; ``prefilter`` is
+    :func:`optistrain.analysis.images.prefilter`.
+    """
+    s = match_settings(settings, options)
+    m, threads = s.match, s.run.threads
+    ref, cur = as_pair(ref, cur)
+    if calibration is not None:
+        ref, cur = as_pair(calibration.undistort(ref), calibration.undistort(cur))
+    ref, cur = gaussian_prefilter(ref, m.prefilter), gaussian_prefilter(cur, m.prefilter)
+    block, step, search = resolved_geometry(ref.shape, s, SEARCH_PAIR)
+    min_std = default_min_std(ref) if m.min_std is None else m.min_std
+    refining = s.refine.refine is not None
+    cs = match_struct(m, block=block, search=search, min_std=min_std, threads=threads,
+                      shift_iterations=0 if refining else None)  # IC-GN supersedes the image-shift refinement
+    roi = as_roi(roi, ref.shape)
+    if m.normalize:
+        cs.gain, cs.offset = brightness_map(ref, cur, roi)
+
+    centres, grid_shape = block_grid(ref.shape, block, step)
+    active = inside_roi(centres, roi)
+    if m.strategy == "full" and search_centres is None:
+        x0, y0 = (int(round(v - (block - 1) / 2)) for v in centres[0])
+        u, score, status = core.match_grid(ref, cur, x0, y0, step, *grid_shape, active, cs)
+    elif m.strategy == "full":
+        search_centres = np.asarray(search_centres, dtype=np.float64)
+        if search_centres.shape != centres.shape or not np.isfinite(search_centres).all():
+            raise ValueError(f"search_centres must be a finite ({len(centres)}, 2) array")
+        search_centres = np.ascontiguousarray(np.rint(search_centres), dtype=np.int32)
+        u, score, status = core.match_points(ref, cur, centres, search_centres, active, cs)
+    else:
+        if search_centres is not None:
+            raise ValueError('search_centres is only used with strategy="full"')
+        u, score, status, _ = core.match_propagate(ref, cur, centres, *grid_shape, active, cs,
+                                                   propagation_struct(m))
+
+    extra = {}
+    if refining:
+        rs = refine_struct_for(s.refine, block, threads)
+        rs.min_std = min_std
+        grad, iterations, zncc, _ = refine_icgn(ref, cur, centres, u, status, rs)
+        extra = dict(gradient=grad, iterations=iterations, zncc=zncc)
+        if m.prefilter == 0:
+            warn_if_refinement_struggles(iterations, status)
+
+    if m.outliers is not None:
+        replace_outliers_arrays(u, status, grid_shape, m.outliers, factor=m.outlier_factor, floor=m.outlier_floor,
+                                threshold=m.median_threshold, eps=m.median_eps)
+    core.gaussian_smooth(u, status, *grid_shape, m.smooth)
+
+    record = settings_record(s, block, step, search, min_std, roi is not None)
+    record["calibration"] = None if calibration is None else calibration.to_dict()
+    return Field(points=centres, u=u, score=score, status=status, grid_shape=grid_shape, settings=record, **extra)
+
+
+match.__doc__ += options_section(MATCH_SECTIONS, MATCH_EXTRA)
+
+
+def similarity_map(ref, cur, point, block: int = 32, search: int = 8, *, k: float = 0.2) -> np.ndarray:
+    """CSM of one reference block for every integer displacement of a square window.
+
+    Parameters
+    ----------
+    ref, cur : (H, W) ndarray
+        Reference and current images (as for :func:`match`).
+    point : (x, y)
+        Block centre in `ref`, pixels; rounded to the nearest block lattice position
+        (top-left pixel ``round(x - (block - 1) / 2)``).
+    block : int
+        Block side, pixels.
+    search : int
+        Half-width of the window: displacements ``-search..search``.
+    k : float
+        CSM weight of the NMSE term.
+
+    Returns
+    -------
+    (2 search + 1, 2 search + 1) float64
+        ``s[dy + search, dx + search]`` = CSM at displacement (dx, dy). Candidates whose block leaves
+        `cur` are NaN (they have no value); a textureless or outside reference block raises.
+    """
+    ref, cur = as_pair(ref, cur)
+    block = _checked_int("block", block, 3)
+    search = _checked_int("search", search, 0)
+    x, y = (float(v) for v in point)
+    x0 = int(np.floor(x - (block - 1) / 2 + 0.5))
+    y0 = int(np.floor(y - (block - 1) / 2 + 0.5))
+    values, (dx0, dx1, dy0, dy1), status = core.csm_surface(ref, cur, x0, y0, block, -search, search,
+                                                             -search, search, Settings.default().replace(k=k).match.k, 0.0)
+    if status == int(core.Status.outside):
+        raise ValueError(f"block of {block} px at {tuple(point)} is outside the images, "
+                         f"or none of its candidates is inside {cur.shape}")
+    if status == int(core.Status.low_texture):
+        raise ValueError(f"block at {tuple(point)} has no texture (zero variance): CSM is undefined")
+    out = np.full((2 * search + 1, 2 * search + 1), np.nan)
+    out[dy0 + search:dy1 + search + 1, dx0 + search:dx1 + search + 1] = values
+    return out

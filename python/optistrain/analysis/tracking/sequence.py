@@ -1,0 +1,343 @@
+"""Lagrangian tracking through long sequences with base-image updates (method.md §6, the paper's
+§3.3, eq. 7-9).
+
+Each point of a block grid laid on frame 0 is followed through the sequence. Frame t is matched
+against a *base* image (an earlier frame), with every point's search window centred on its
+predicted position, so a small search range suffices for any total motion. When the base is
+updated, blocks are re-extracted from the new base at the points' current positions, so the
+accumulated error grows with the number of updates, not of frames.
+
+Sub-pixel base positions ("carry the fraction")
+-----------------------------------------------
+The core matches blocks whose top-left pixel is an integer. On a base update each point's block is
+taken at the integer block-lattice position C nearest to its current sub-pixel position P in the
+new base, and the offset f = P - C (|f_x|, |f_y| <= 0.5 px) is remembered. The displacement d
+measured for the block at C is moved to P to first order, d(P) = d(C) + grad(d) f, with grad(d)
+(the displacement gradient *since the base*, with respect to base-image positions) estimated by
+finite differences of d on the grid. No image is interpolated, so no interpolation bias enters.
+Without the gradient term the error would be |grad(d)| |f| <= 0.5 px x (strain since the base);
+with it what remains is second order plus the finite-difference noise (measured in
+``bench/results/track.md``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from ...data.field import Field
+from ...data.track_result import Track
+from ...io import results_file as results
+from ...io.frames import FrameError, read_frames
+from ...native import match_struct
+from ...settings import SEARCH_TRACK, Settings, check_section_keys
+from ...settings.docs import options_section
+from ...version import __version__
+from ..grid import block_grid, inside_roi
+from ..images import as_image, as_roi, prefilter as gaussian_prefilter
+from ..matching import resolved_geometry, settings_record
+from ..refinement import refine_struct_for
+from .base_update import policy_for
+from .tracker import Tracker
+
+__all__ = ["TRACK_SECTIONS", "track", "track_settings"]
+
+# The options track() takes: matching, refinement and tracking, and the thread count.
+TRACK_SECTIONS = ("match", "refine", "track")
+TRACK_EXTRA = ("threads",)
+
+
+def track_settings(settings: Settings | None, overrides: dict, where: str = "track") -> Settings:
+    """`settings` (default: ``Settings.default()``) with keyword overrides, validated for tracking."""
+    if settings is None:
+        settings = Settings.default()
+    elif not isinstance(settings, Settings):
+        raise TypeError(f"settings must be an optistrain.Settings (e.g. Settings.paper()), got "
+                        f"{type(settings).__name__}; give other options by name (e.g. block=32)")
+    check_section_keys(overrides, TRACK_SECTIONS, where, TRACK_EXTRA)
+    s = settings.replace(**overrides)
+    if s.match.strategy != "full":
+        raise ValueError('strategy="propagate" is for image pairs; tracking searches around each point\'s '
+                         'prediction (strategy="full")')
+    return s
+
+
+def run_record(s: Settings, shape: tuple[int, int], roi: bool, scale: float | None) -> dict:
+    """The settings of a tracking run as stored in its results file (compared on resume)."""
+    block, step, search = resolved_geometry(shape, s, SEARCH_TRACK)
+    record = settings_record(s, block, step, search, s.match.min_std, roi)
+    t = s.track
+    update, every = ("every", t.update) if isinstance(t.update, int) else (t.update, t.every)
+    record.update(update=update, every=every, max_displacement=t.max_displacement, min_quality=t.min_quality,
+                  predict=t.predict, scale=scale, outlier_factor=s.match.outlier_factor,
+                  outlier_floor=s.match.outlier_floor, median_threshold=s.match.median_threshold,
+                  median_eps=s.match.median_eps)
+    return record
+
+
+def _calibration_scale(calibration, shape, source) -> float:
+    """Mean mm/px of a calibration's plane mapping at the image centre (or the origin if unknown)."""
+    size = getattr(calibration, "image_size", None)
+    if size is not None:
+        centre = np.array([(size[0] - 1) / 2.0, (size[1] - 1) / 2.0])
+    elif shape is not None:
+        centre = np.array([(shape[1] - 1) / 2.0, (shape[0] - 1) / 2.0])
+    else:
+        centre = np.zeros(2)
+    p = calibration.to_plane(np.array([centre, centre + (1.0, 0.0), centre + (0.0, 1.0)]))
+    return float(0.5 * (np.linalg.norm(p[1] - p[0]) + np.linalg.norm(p[2] - p[0])))
+
+
+def track(frames, settings: Settings | None = None, *, roi=None, calibration=None, out=None, resume: bool = False,
+          overwrite: bool = False, progress: bool = True, callback: Callable | None = None, pattern: str | None = None,
+          **options) -> Track:
+    """Follow the points of a block grid on frame 0 through a sequence (Lagrangian tracking).
+
+    Parameters
+    ----------
+    frames : str, Path, sequence of arrays, iterator or FrameSource
+        A folder of images, a glob, a multi-page TIFF, a video, or in-memory frames (see
+        :func:`optistrain.read_frames`). Only the current frame and the base image are held in memory.
+    settings : optistrain.Settings, optional
+        All options at once (default ``Settings.default()``; ``Settings.paper()`` is the paper's
+        method). Options given by name override it.
+    roi : (H, W) bool ndarray, optional
+        Region of interest in frame 0: only points whose centre is inside are matched; the others
+        have status ``outside`` and follow their neighbours.
+    calibration : optistrain.Calibration, optional
+        Every frame is undistorted with it before matching (so `points` and `u` are undistorted
+        pixels; ``calibration.to_mm(track)`` converts them). Its description is stored in the
+        settings; when it has a plane scale and ``scale`` is not given, the mean mm/px at the image
+        centre is used for ``max_displacement``.
+    out : str or Path, optional
+        HDF5 results file, written and flushed frame by frame (layout: ``docs/results_file.md``).
+        An existing file is never replaced unless ``overwrite=True`` (FileExistsError otherwise).
+    resume : bool
+        With `out`: continue the run stored there (same frames and settings) from its last complete
+        frame; the result is identical to an uninterrupted run. A missing file starts a new run.
+    overwrite : bool
+        Replace an existing `out` file.
+    progress : bool
+        Show a tqdm progress bar (frames/s).
+    callback : callable, optional
+        ``callback(t, field)`` after each frame t is measured (and written), with the frame's
+        :class:`~optistrain.Field` of total displacements; returning ``False`` stops the run
+        (the result then has ``complete=False``).
+    pattern : str, optional
+        Glob pattern when `frames` is a folder.
+    **options
+        Any option of the ``match``, ``refine`` and ``track`` sections of the settings model, and
+        ``threads`` (listed under Other Parameters). ``search`` is the half-width around each
+        point's predicted position; ``normalize`` maps each frame's grey levels onto its base's;
+        ``min_std`` defaults to 0.3 % of each base image's grey-level range.
+
+    Returns
+    -------
+    Track
+        Reference points, per-frame total displacement (pixels), score, status and base indices;
+        with ``refine="icgn"`` also the total displacement gradient per frame.
+
+    Raises
+    ------
+    optistrain.FrameError
+        For a frame that cannot be read (or a truncated video) or that has another shape, naming
+        it. Everything computed before it is already in `out`; the partial :class:`Track` is the
+        exception's ``track`` attribute.
+    FileExistsError
+        If `out` exists and neither ``resume`` nor ``overwrite`` is set.
+
+    Notes
+    -----
+    Frame t is matched against a base image with each point's search window centred on its
+    predicted position (``predict``). The base-update policies (``update``) are those of
+    :mod:`optistrain.analysis.tracking.base_update`. With ``refine="icgn"`` each frame's CSM
+    estimates (against the base, at the blocks' lattice positions there) seed an IC-GN refinement
+    against the base image, before outlier replacement and smoothing; points whose refinement
+    fails keep the CSM estimate and are ``refine_failed`` for that frame. Each subset's shape is
+    seeded with the previous frame's gradient since the same base (from the stored total
+    gradients, so a resumed run is identical). After a base update the subsets are square in the
+    new base again, at the points' current positions, so the strain since the base stays small
+    and the match stays locked however large the total strain; the total gradient
+    (``Track.gradient``) is composed across updates.
+    """
+    s = track_settings(settings, options)
+    m, threads = s.match, s.run.threads
+    if resume and out is None:
+        raise ValueError("resume=True needs out= (the results file to continue)")
+    if resume and overwrite:
+        raise ValueError("resume and overwrite exclude each other")
+    if out is not None and not resume and not overwrite and results.exists(out):
+        raise FileExistsError(f"{out} exists; pass overwrite=True to replace it or resume=True to continue it")
+    source = read_frames(frames, pattern)
+    length = source.length()
+
+    def prepare(frame, what: str) -> np.ndarray:
+        if calibration is not None:
+            frame = calibration.undistort(frame)
+        return gaussian_prefilter(as_image(frame, what), m.prefilter)
+
+    timing = {"read": 0.0, "match": 0.0, "write": 0.0}
+    previous = results.load(out) if (resume and results.exists(out)) else None
+    if previous is not None and len(previous) == 0:
+        previous = None  # killed before frame 0 was stored: start again
+    scale = s.track.scale
+    if calibration is not None and scale is None and getattr(calibration, "units", "px") == "mm":
+        scale = _calibration_scale(calibration, previous.image_shape if previous is not None else None, source)
+    clock = time.perf_counter()
+    if previous is None:
+        start = 0
+        iterator = source.iter_from(0)
+        first = next(iterator, None)
+        if first is None:
+            raise ValueError("the sequence has no frames")
+        _, name0, stamp0, frame0 = first
+        image0 = prepare(frame0, f"frame 0 ({name0})")
+        shape = image0.shape
+    else:
+        start = len(previous)
+        shape = tuple(previous.image_shape)
+    block, step, search = resolved_geometry(shape, s, SEARCH_TRACK)
+    record = run_record(s, shape, roi is not None, scale)
+    if previous is not None:
+        record["calibration"] = None if calibration is None else calibration.to_dict()
+        results.check_resumable(previous, {k: v for k, v in record.items()}, source.description, length)
+        base_index = results.resume_base(previous)
+        base_image = None
+        if source.seekable:
+            base_image = source.read(base_index)
+            iterator = source.iter_from(start)
+        else:
+            iterator = source.iter_from(0)
+            for index, name, stamp, frame in iterator:
+                if index == base_index:
+                    base_image = frame
+                if index >= start - 1:
+                    break
+            if base_image is None:
+                raise FrameError(start, f"frame {start}", "the sequence ends before the stored run's last frame")
+        base_image = prepare(base_image, f"frame {base_index} (base)")
+        if base_image.shape != shape:
+            raise FrameError(base_index, previous.names[base_index],
+                             f"shape {base_image.shape} differs from the stored run's {shape}")
+    timing["read"] += time.perf_counter() - clock
+    roi = as_roi(roi, shape)
+    refining = s.refine.refine is not None
+    core_settings = match_struct(m, block=block, search=search, min_std=0.0, threads=threads,
+                                 shift_iterations=0 if refining else None)  # IC-GN supersedes the image shift
+    points, grid_shape = block_grid(shape, block, step)
+    active = np.ones(len(points), bool) if roi is None else inside_roi(points, roi).astype(bool)
+    rsettings = refine_struct_for(s.refine, block, threads) if refining else None  # min_std: per base image
+    tracker = Tracker(points, grid_shape, active, s, block, policy_for(s.track), 1.0 if scale is None else scale,
+                      core_settings, roi, refine=rsettings)
+    record["threads_note"] = "results do not depend on the thread count"
+    record["calibration"] = None if calibration is None else calibration.to_dict()
+
+    store = {"u": [], "score": [], "status": [], "base": [], "updated": [], "names": [], "timestamps": [],
+             "gradient": []}
+    writer = None
+    keep = out is None  # with a results file, frames go to the file only: memory stays flat
+
+    def build(complete: bool) -> Track:
+        if writer is not None:
+            result = writer.track(complete)
+            result.timing = dict(timing)
+            return result
+        n = len(points)
+        return Track(points=points, u=np.array(store["u"]).reshape(-1, n, 2),
+                     score=np.array(store["score"], dtype=np.float64).reshape(-1, n),
+                     status=np.array(store["status"], dtype=np.uint8).reshape(-1, n),
+                     base=np.array(store["base"], dtype=np.int64), updated=np.array(store["updated"], dtype=bool),
+                     names=list(store["names"]), timestamps=np.array(store["timestamps"], dtype=np.float64),
+                     grid_shape=grid_shape, image_shape=tuple(shape), active=active, settings=record,
+                     scale=scale, version=__version__, complete=complete, timing=dict(timing),
+                     gradient=np.array(store["gradient"]).reshape(-1, n, 2, 2) if refining else None)
+
+    def emit(t, name, stamp, u, score, status, base_index, updated, gradient):
+        if keep:
+            for key, value in (("u", u), ("score", score), ("status", status), ("base", base_index),
+                               ("updated", updated), ("names", name), ("timestamps", stamp), ("gradient", gradient)):
+                store[key].append(value)
+        if writer is not None:
+            clock = time.perf_counter()
+            writer.append(u, score, status, base_index, updated, name, stamp, gradient)
+            timing["write"] += time.perf_counter() - clock
+        if callback is not None:
+            # copies: what the callback does to its field cannot reach the tracker's state
+            f = Field(points=points, u=u.copy(), score=score.copy(), status=status.copy(), grid_shape=grid_shape,
+                      settings=dict(record), gradient=None if gradient is None else gradient.copy())
+            return callback(t, f) is not False
+        return True
+
+    if out is not None:
+        clock = time.perf_counter()
+        if previous is None:
+            writer = results.Writer.create(out, points=points, grid_shape=grid_shape, image_shape=shape,
+                                           active=active, settings=record, scale=scale,
+                                           source=source.description, version=__version__,
+                                           length=length, overwrite=overwrite, gradient=refining)
+        else:
+            writer = results.Writer.reopen(out)
+        timing["write"] += time.perf_counter() - clock
+
+    bar = None
+    try:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=length, initial=start, unit="frame", disable=not progress, desc="track")
+        if previous is None:
+            clock = time.perf_counter()
+            u, score, status, upd, grad = tracker.first_frame(image0)
+            timing["match"] += time.perf_counter() - clock
+            keep_going = emit(0, name0, stamp0, u, score, status, 0, upd, grad)
+            bar.update(1)
+            start = 1
+        else:
+            keep_going = True
+            tracker.restore(previous, base_index, base_image)
+        complete = True
+        t = start
+        if keep_going:
+            while True:
+                clock = time.perf_counter()
+                try:
+                    item = next(iterator, None)
+                except FrameError as err:
+                    err.track = build(False)
+                    raise
+                if item is None:
+                    break
+                index, name, stamp, frame = item
+                if index < start:
+                    continue
+                if frame.shape != tuple(shape):
+                    err = FrameError(index, name, f"shape {frame.shape} differs from the sequence's {tuple(shape)}")
+                    err.track = build(False)
+                    raise err
+                image = prepare(frame, f"frame {index} ({name})")
+                timing["read"] += time.perf_counter() - clock
+                clock = time.perf_counter()
+                base_index = tracker.state.base_index
+                u, score, status, upd, grad = tracker.step(index, image)
+                timing["match"] += time.perf_counter() - clock
+                bar.update(1)
+                t = index + 1
+                if not emit(index, name, stamp, u, score, status, base_index, upd, grad):
+                    complete = length is not None and t >= length
+                    break
+        else:
+            complete = length is not None and start >= length
+        if t < 2 and complete:
+            raise ValueError("the sequence has a single frame; tracking needs at least two")
+        if writer is not None:
+            writer.finish(complete)
+        return build(complete)
+    finally:
+        if bar is not None:
+            bar.close()
+        if writer is not None:
+            writer.close()
+
+
+track.__doc__ += options_section(TRACK_SECTIONS, TRACK_EXTRA)

@@ -1,0 +1,191 @@
+"""The tracking loop's state machine (method.md §6): one call of :meth:`Tracker.step` per frame.
+
+Frame t is matched against the current base image with every point's search window centred on
+its predicted position; the result is post-processed (IC-GN, outliers, smoothing, lost points
+filled from their neighbours, the sub-pixel base position carried), and the base-update policy
+decides whether frame t becomes the next base. Everything the next frame depends on is in
+:class:`TrackerState`, which :meth:`Tracker.restore` rebuilds exactly from a results file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...data.status import Status, is_valid
+from ...data.track_result import Track, frame_quality
+from ...native import core
+from ...settings import Settings
+from ..filters import replace_outliers_arrays
+from ..images import brightness_map
+from ..matching import default_min_std
+from ..refinement import refine_icgn
+from .fill import fill_lost, gradient_correction, grid_gradient, lattice
+
+__all__ = ["Tracker", "TrackerState"]
+
+
+@dataclass
+class TrackerState:
+    """Everything the next frame depends on; rebuilt exactly from the results on resume."""
+
+    base_index: int
+    base_image: np.ndarray        # float32
+    base_u: np.ndarray            # (n, 2) total displacement of the points in the base frame
+    centres: np.ndarray           # (n, 2) block-lattice centres in the base image
+    frac: np.ndarray              # (n, 2) point position in the base - centre
+    min_std: float
+    base_quality: float | None    # quality of the first frame matched against this base
+    u_prev: np.ndarray
+    u_prev2: np.ndarray | None
+    base_gradient: np.ndarray | None = None  # (n, 2, 2) total gradient of the base frame (IC-GN runs)
+    gradient_prev: np.ndarray | None = None  # (n, 2, 2) total gradient of the previous frame
+
+
+def base_quality(previous, base_index: int) -> float | None:
+    """Matching quality of the first stored frame matched against `base_index` (None: none yet)."""
+    later = np.flatnonzero((previous.base == base_index) & (np.arange(len(previous)) > base_index))
+    if later.size == 0:
+        return None
+    t = int(later[0])
+    return frame_quality(previous.score[t], previous.status[t])
+
+
+class Tracker:
+    """The tracking loop's state machine; one call of :meth:`step` per frame."""
+
+    def __init__(self, points, grid_shape, active, settings: Settings, block: int, policy, px_scale: float,
+                 core_settings: core.MatchSettings, roi, fraction_gradient: bool = True,
+                 refine: core.RefineSettings | None = None):
+        self.points, self.grid_shape, self.active = points, grid_shape, active
+        self.s, self.block, self.policy, self.px_scale = settings, block, policy, px_scale
+        self.settings, self.roi = core_settings, roi
+        self.refine = refine
+        self.fraction_gradient = fraction_gradient
+        self.active_u8 = None if active.all() else active.astype(np.uint8)
+        self.state: TrackerState | None = None
+
+    # -- base images --------------------------------------------------------------------------
+    def set_base(self, index: int, image: np.ndarray, u: np.ndarray, u_prev2: np.ndarray | None,
+                 base_quality: float | None = None, gradient: np.ndarray | None = None) -> None:
+        block = self.block
+        position = self.points + u
+        centres = lattice(position, block)
+        min_std = self.s.match.min_std
+        self.state = TrackerState(base_index=index, base_image=image, base_u=u.copy(), centres=centres,
+                            frac=position - centres,
+                            min_std=default_min_std(image) if min_std is None else float(min_std),
+                            base_quality=base_quality, u_prev=u.copy(), u_prev2=u_prev2,
+                            base_gradient=gradient, gradient_prev=gradient)
+
+    def first_frame(self, image: np.ndarray):
+        """Frame 0: its own base; statuses from matching it against itself, u = 0 exactly."""
+        n = len(self.points)
+        zero = np.zeros((n, 2))
+        self.set_base(0, image, zero, None, gradient=np.zeros((n, 2, 2)) if self.refine is not None else None)
+        self.settings.min_std = self.state.min_std
+        self.settings.gain, self.settings.offset = 1.0, 0.0
+        _, score, status = core.match_points(image, image, self.state.centres, None, self.active_u8, self.settings)
+        status = np.where(np.isin(status, (int(Status.low_texture), int(Status.outside))), status,
+                          np.uint8(Status.ok)).astype(np.uint8)
+        return zero, score, status, False, self.state.base_gradient
+
+    def step(self, t: int, image: np.ndarray):
+        """Match frame t; returns (u, score, status, updated, gradient) and advances the state
+        (gradient: the total IC-GN gradient, None without refinement)."""
+        st, m = self.state, self.s.match
+        pred = st.u_prev.copy()
+        if self.s.track.predict == "velocity" and st.u_prev2 is not None:
+            pred += st.u_prev - st.u_prev2
+        d_pred = pred - st.base_u
+        search_centres = np.ascontiguousarray(np.rint(d_pred), dtype=np.int32)
+        s = self.settings
+        s.min_std = st.min_std
+        if m.normalize:
+            s.gain, s.offset = brightness_map(st.base_image, image, self.roi)
+        else:
+            s.gain, s.offset = 1.0, 0.0
+        d, score, status = core.match_points(st.base_image, image, st.centres, search_centres, self.active_u8, s)
+        grad_b = None
+        if self.refine is not None:
+            grad_b = self.refine_step(image, d, status)
+            refined = status == int(Status.ok)
+        if m.outliers is not None:
+            replace_outliers_arrays(d, status, self.grid_shape, m.outliers, factor=m.outlier_factor,
+                                    floor=m.outlier_floor, threshold=m.median_threshold, eps=m.median_eps)
+        core.gaussian_smooth(d, status, *self.grid_shape, m.smooth)
+        valid = is_valid(status)
+        d[~valid] = d_pred[~valid]
+        fill_lost(d, valid, self.grid_shape)
+        if self.fraction_gradient:
+            d += gradient_correction(d, st.centres + st.frac, st.frac, self.grid_shape)
+        u = st.base_u + d
+        gradient = None
+        if grad_b is not None:
+            gradient = self.total_gradient(d, grad_b, refined & (status == int(Status.ok)))
+        quality = frame_quality(score, status)
+        if st.base_quality is None:
+            st.base_quality = quality
+        updated = self.decide(t, u, valid, quality)
+        if updated:
+            self.set_base(t, image, u, st.u_prev, gradient=gradient)
+        else:
+            st.u_prev2, st.u_prev = st.u_prev, u
+            st.gradient_prev = gradient
+        return u, score, status, updated, gradient
+
+    def total_gradient(self, d: np.ndarray, grad_b: np.ndarray, refined: np.ndarray) -> np.ndarray:
+        """Total gradient since frame 0 from the gradient since the base: F = (I + G_b) F_base.
+
+        Points not refined (or replaced afterwards) take the finite-difference gradient of the final
+        displacement field since the base (zero on a grid of a single row or column)."""
+        st = self.state
+        rows, cols = self.grid_shape
+        grad = grad_b.copy()
+        if not refined.all():
+            fd = (grid_gradient(d, st.centres + st.frac, self.grid_shape) if rows >= 2 and cols >= 2
+                  else np.zeros_like(grad))
+            grad[~refined] = fd[~refined]
+        eye = np.eye(2)
+        return (eye + grad) @ (eye + st.base_gradient) - eye
+
+    def refine_step(self, image: np.ndarray, d: np.ndarray, status: np.ndarray) -> None:
+        """IC-GN refinement of the CSM displacements d of the lattice blocks against the base, in place.
+
+        The shape parameters carry over from the previous frame: its gradient since the same base,
+        ``(I + G_prev)(I + G_base)^-1 - I`` from the stored total gradients (zero right after an
+        update), seeds each subset's shape, so the seed depends on stored results only and a resumed
+        run is identical. Returns the (n, 2, 2) gradient since the base (the seed where not refined).
+        """
+        st = self.state
+        eye = np.eye(2)
+        seed = (eye + st.gradient_prev) @ np.linalg.inv(eye + st.base_gradient) - eye
+        self.refine.min_std = st.min_std
+        grad, _, _, _ = refine_icgn(st.base_image, image, st.centres, d, status, self.refine, gradient=seed)
+        return grad
+
+    def restore(self, previous: Track, base_index: int, base_image: np.ndarray) -> None:
+        """Rebuild the tracker state after frame len(previous) - 1 from the stored results."""
+        T = len(previous)
+        u_b = previous.u[base_index]
+        u_prev2_at_base = previous.u[base_index - 1] if base_index >= 1 else None
+        g = previous.gradient
+        if self.refine is not None and g is None:
+            raise ValueError("the stored run has no IC-GN gradient to resume a refine='icgn' run from")
+        self.set_base(base_index, base_image, u_b, u_prev2_at_base, base_quality(previous, base_index),
+                      gradient=None if self.refine is None else g[base_index].copy())
+        st = self.state
+        if T - 1 > base_index:
+            st.u_prev = previous.u[T - 1].copy()
+            st.u_prev2 = previous.u[T - 2].copy()
+            if self.refine is not None:
+                st.gradient_prev = g[T - 1].copy()
+
+
+    def decide(self, t: int, u: np.ndarray, valid: np.ndarray, quality: float) -> bool:
+        """Whether frame t becomes the base of the frames after it (the base-update policy)."""
+        st = self.state
+        moved = np.linalg.norm(u - st.base_u, axis=1)[valid & self.active]
+        largest = float(moved.max()) * self.px_scale if moved.size else None
+        return bool(self.policy.update(t, st.base_index, largest, quality, st.base_quality))

@@ -1,0 +1,2 @@
+"""Layer 2, files: images to grey levels (``grey``), frame sources (``frames``), the HDF5 results
+file (``results_file``) and exports to CSV and VTK (``export``)."""
