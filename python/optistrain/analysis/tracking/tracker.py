@@ -20,8 +20,8 @@ from ...settings import Settings
 from ..filters import replace_outliers_arrays
 from ..images import brightness_map
 from ..matching import default_min_std
-from ..refinement import refine_icgn
 from .fill import fill_lost, gradient_correction, grid_gradient, lattice
+from .point_matching import PointRequest, measure_points
 
 __all__ = ["Tracker", "TrackerState"]
 
@@ -57,11 +57,12 @@ class Tracker:
 
     def __init__(self, points, grid_shape, active, settings: Settings, block: int, policy, px_scale: float,
                  core_settings: core.MatchSettings, roi, fraction_gradient: bool = True,
-                 refine: core.RefineSettings | None = None):
+                 refine: core.RefineSettings | None = None, measure=measure_points):
         self.points, self.grid_shape, self.active = points, grid_shape, active
         self.s, self.block, self.policy, self.px_scale = settings, block, policy, px_scale
         self.settings, self.roi = core_settings, roi
         self.refine = refine
+        self.measure = measure  # the per-point work of a frame (measure_points, or a cluster's tiles)
         self.fraction_gradient = fraction_gradient
         self.active_u8 = None if active.all() else active.astype(np.uint8)
         self.state: TrackerState | None = None
@@ -106,11 +107,13 @@ class Tracker:
             s.gain, s.offset = brightness_map(st.base_image, image, self.roi)
         else:
             s.gain, s.offset = 1.0, 0.0
-        d, score, status = core.match_points(st.base_image, image, st.centres, search_centres, self.active_u8, s)
-        grad_b = None
+        seed = None
         if self.refine is not None:
-            grad_b = self.refine_step(image, d, status)
-            refined = status == int(Status.ok)
+            self.refine.min_std = st.min_std
+            seed = self.seed_gradient()
+        request = PointRequest(st.centres, search_centres, self.active_u8, seed)
+        result = self.measure(st.base_image, image, request, s, self.refine)
+        d, score, status, grad_b, refined = result.d, result.score, result.status, result.gradient, result.refined
         if m.outliers is not None:
             replace_outliers_arrays(d, status, self.grid_shape, m.outliers, factor=m.outlier_factor,
                                     floor=m.outlier_floor, threshold=m.median_threshold, eps=m.median_eps)
@@ -150,20 +153,13 @@ class Tracker:
         eye = np.eye(2)
         return (eye + grad) @ (eye + st.base_gradient) - eye
 
-    def refine_step(self, image: np.ndarray, d: np.ndarray, status: np.ndarray) -> None:
-        """IC-GN refinement of the CSM displacements d of the lattice blocks against the base, in place.
-
-        The shape parameters carry over from the previous frame: its gradient since the same base,
+    def seed_gradient(self) -> np.ndarray:
+        """IC-GN seed shapes: the previous frame's gradient since the same base,
         ``(I + G_prev)(I + G_base)^-1 - I`` from the stored total gradients (zero right after an
-        update), seeds each subset's shape, so the seed depends on stored results only and a resumed
-        run is identical. Returns the (n, 2, 2) gradient since the base (the seed where not refined).
-        """
+        update), so the seed depends on stored results only and a resumed run is identical."""
         st = self.state
         eye = np.eye(2)
-        seed = (eye + st.gradient_prev) @ np.linalg.inv(eye + st.base_gradient) - eye
-        self.refine.min_std = st.min_std
-        grad, _, _, _ = refine_icgn(st.base_image, image, st.centres, d, status, self.refine, gradient=seed)
-        return grad
+        return (eye + st.gradient_prev) @ np.linalg.inv(eye + st.base_gradient) - eye
 
     def restore(self, previous: Track, base_index: int, base_image: np.ndarray) -> None:
         """Rebuild the tracker state after frame len(previous) - 1 from the stored results."""
@@ -181,7 +177,6 @@ class Tracker:
             st.u_prev2 = previous.u[T - 2].copy()
             if self.refine is not None:
                 st.gradient_prev = g[T - 1].copy()
-
 
     def decide(self, t: int, u: np.ndarray, valid: np.ndarray, quality: float) -> bool:
         """Whether frame t becomes the base of the frames after it (the base-update policy)."""

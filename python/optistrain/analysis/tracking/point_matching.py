@@ -1,0 +1,67 @@
+"""The per-point work of one frame: every point matched against the base image independently of the
+others (CSM search around its own search centre, Gaussian sub-pixel fit, optional IC-GN), so the
+points can be split into tiles and measured anywhere (another thread, process or machine) with the
+same result bit for bit. The tracker does everything that couples points (outliers, smoothing,
+filling lost points, base-image decisions) around it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...data.status import Status
+from ...native import core
+from ..refinement import refine_icgn
+
+__all__ = ["PointRequest", "PointResult", "measure_points"]
+
+
+@dataclass
+class PointRequest:
+    """What one frame's per-point matching needs besides the two images (plain arrays and structs).
+
+    centres : (n, 2) float64
+        Block-lattice centres in the base image, px.
+    search_centres : (n, 2) int32
+        Integer displacement each point's search window is centred on, px.
+    active : (n,) uint8 or None
+        Points to measure (None: all).
+    seed_gradient : (n, 2, 2) float64 or None
+        IC-GN seed shapes (the previous frame's gradient since the same base); None without IC-GN.
+    """
+
+    centres: np.ndarray
+    search_centres: np.ndarray
+    active: np.ndarray | None
+    seed_gradient: np.ndarray | None = None
+
+
+@dataclass
+class PointResult:
+    """Per-point results: displacement since the base (px), CSM score, status, and with IC-GN the
+    gradient since the base and whether each point converged."""
+
+    d: np.ndarray
+    score: np.ndarray
+    status: np.ndarray
+    gradient: np.ndarray | None = None
+    refined: np.ndarray | None = None
+
+
+def measure_points(base_image: np.ndarray, image: np.ndarray, request: PointRequest,
+                   match_settings: core.MatchSettings, refine_settings: core.RefineSettings | None) -> PointResult:
+    """Match every point of `request` against `base_image` in `image` (float32 images), each
+    independently of the others.
+
+    `match_settings` carries the frame's brightness map (gain, offset) and texture threshold;
+    `refine_settings` (None: no IC-GN) its texture threshold.
+    """
+    d, score, status = core.match_points(base_image, image, request.centres, request.search_centres, request.active,
+                                         match_settings)
+    if refine_settings is None:
+        return PointResult(d, score, status)
+    gradient, _, _, _ = refine_icgn(base_image, image, request.centres, d, status, refine_settings,
+                                    gradient=request.seed_gradient)
+    return PointResult(d, score, status, gradient, status == int(Status.ok))
