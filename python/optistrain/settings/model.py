@@ -267,7 +267,7 @@ class Settings:
         for key, value in overrides.items():
             if key not in SECTION_OF:
                 raise unknown_key(key, OPTION)
-            per_section.setdefault(SECTION_OF[key], {})[key] = OPTION[key].check(value)
+            per_section.setdefault(SECTION_OF[key], {})[key] = OPTION[key].check(value, missing_ok=True)
         changed = {name: dataclasses.replace(getattr(self, name), **values) for name, values in per_section.items()}
         return dataclasses.replace(self, **changed)
 

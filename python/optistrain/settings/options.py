@@ -98,8 +98,9 @@ class Option:
             return self.auto or "none"
         return _word(self.default)
 
-    def check(self, value, where: str = ""):
-        """`value` converted to the option's canonical type, or SettingsError naming the option."""
+    def check(self, value, where: str = "", missing_ok: bool = False):
+        """`value` converted to the option's canonical type, or SettingsError naming the option
+        (a required option may be left out only with `missing_ok`)."""
         name = f"{where}{self.key}"
 
         def bad(detail: str = "", kind=SettingsError) -> SettingsError:
@@ -112,6 +113,8 @@ class Option:
                 None in (self.choices or ()) or (self.default is None and not self.required)):
             value = None
         if value is None:
+            if self.required and missing_ok:
+                return None
             if self.required:
                 raise SettingsError(f"{name} is required: {self.help}")
             if self.default is None or None in (self.choices or ()):

@@ -1,5 +1,8 @@
 // Settings of two-image block matching (method.md §2-§4), one plain struct shared by every
-// matching entry point. Python maps its keyword options onto it; defaults live here only.
+// matching entry point. From Python every field is filled from the settings model
+// (python/optistrain/settings, through optistrain/native.py); the defaults here are the paper's
+// method for users of the C++ library, and tests/test_settings.py checks they agree with
+// Settings.paper().
 #pragma once
 
 namespace optistrain::match {
@@ -26,7 +29,7 @@ struct Settings {
   // are read (no image copy): used to undo a global lighting change.
   double gain = 1.0, offset = 0.0;
   double min_std = 0.0;    // reference blocks whose grey-level std is <= this are `low_texture`
-  double min_score = 0.0;  // peaks with CSM below this are `low_score` (0: accept any positive peak)
+  double min_score = -1.0; // peaks with CSM at or below this are `low_score` (-1: accept every peak, the paper)
   int threads = 0;         // OpenMP threads; 0 = OpenMP default
 };
 
