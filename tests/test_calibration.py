@@ -40,7 +40,7 @@ def test_intrinsics(cal):
     fx, fy = cal.camera_matrix[0, 0], cal.camera_matrix[1, 1]
     assert abs(fx / K[0, 0] - 1) < 0.005 and abs(fy / K[1, 1] - 1) < 0.005
     assert len(cal.per_view_errors) == len(POSES)
-    assert cal.rms < 0.1  # exact renderings: measured 0.03 px
+    assert cal.rms < 0.045  # exact renderings: measured 0.03 px (bound 1.5x)
 
 
 def test_undistortion_residual(cal):

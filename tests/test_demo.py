@@ -7,16 +7,19 @@ import numpy as np
 from optistrain.app.demo import run_demo
 
 
+BOUNDS = {"E1": 31.0, "SG_neck": 267.0, "SG_side": 96.0, "SG_trans": 178.0}   # µε
+
+
 def test_demo_gauges_match_the_truth(tmp_path):
     lines = []
     r = run_demo(tmp_path / "demo", frames=12, echo=lines.append, report=False, progress=False)
     text = "\n".join(lines)
     assert "measured vs exact" in text and "E1" in text
-    assert r["rms_cal"] < 0.5
+    assert r["rms_cal"] < 0.048   # README: 0.032 px; the bound is 1.5x
     for name, exact in r["exact"].items():
         ok = r["valid"][name]
         assert ok.all(), name
         err = np.abs(r["measured"][name] - exact).max() * 1e6
-        # The 340 px extensometer is within the strain issue's bound (40 µε); the short strain
-        # gauges (64-96 px, 4-6 grid steps) read the matcher's noise too (measured <= ~320 µε).
-        assert err < (60 if name == "E1" else 500), (name, err)
+        # 1.5x the README's max |err| over the 32-frame demo (E1 21, SG_neck 178, SG_side 64,
+        # SG_trans 119 µε); this 12-frame run measures 15, 138, 69, 120 µε.
+        assert err < BOUNDS[name], (name, err)

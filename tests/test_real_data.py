@@ -123,7 +123,8 @@ def test_dic_challenge_sample12_icgn_against_opencorr():
     ok = (d[:, 6] > 0.9) & f.valid[at]
     assert ok.sum() > 1100
     diff = np.abs(f.u[at][ok] - d[ok, 2:4])
-    assert np.all(np.median(diff, axis=0) < 0.005) and np.all(np.percentile(diff, 95, axis=0) < 0.01)
+    # README: median 0.0014 px, p95 0.0033/0.0036 px; bounds 1.5x those
+    assert np.all(np.median(diff, axis=0) < 0.0021) and np.all(np.percentile(diff, 95, axis=0) < 0.0054)
 
 
 def test_dic_challenge_star_quadratic_shape_resolves_short_periods():

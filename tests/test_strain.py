@@ -130,8 +130,8 @@ def test_uniform_uniaxial_measured(eps, bound):
 def test_pure_shear_measured():
     f = measured(synthetic.pure_shear(0.01, center=(C, C)))
     e = optistrain.strain(f)
-    assert abs(e.mean(e.exy) - 0.005) * 1e6 <= 50
-    assert abs(e.mean(e.exx)) * 1e6 <= 50 and abs(e.mean(e.eyy)) * 1e6 <= 50
+    assert abs(e.mean(e.exy) - 0.005) * 1e6 <= 45
+    assert abs(e.mean(e.exx)) * 1e6 <= 45 and abs(e.mean(e.eyy)) * 1e6 <= 45
     assert abs(np.median(e.angle[e.valid]) - math.pi / 4) < 0.02
 
 
@@ -156,7 +156,7 @@ def test_linear_strain_gradient_measured():
     e = optistrain.strain(f, window=5)
     truth = a + b * (f.points[:, 0] - C)
     err = (e.exx - truth)[e.valid]
-    assert abs(err.mean()) * 1e6 <= 50
+    assert abs(err.mean()) * 1e6 <= 45
     assert np.sqrt(np.mean(err**2)) * 1e6 <= 400
 
 
@@ -199,6 +199,6 @@ def test_pointwise_strain_from_the_icgn_shape_function():
     f = optistrain.match(ref, cur, block=32, step=16, search=8, refine="icgn")
     e = optistrain.strain(f, method="shape")
     assert e.window == 1 and e.valid.mean() > 0.9
-    assert abs(e.mean(e.exx) - 0.01) < 50e-6 and abs(e.mean(e.eyy) + 0.003) < 50e-6
+    assert abs(e.mean(e.exx) - 0.01) < 45e-6 and abs(e.mean(e.eyy) + 0.003) < 45e-6
     with pytest.raises(ValueError, match="refine"):
         optistrain.strain(optistrain.match(ref, cur, block=32, step=16, search=8), method="shape")
