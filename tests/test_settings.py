@@ -148,3 +148,12 @@ def test_paper_preset_runs_the_papers_method():
     assert err_default < err_paper < 0.1   # the image-shift refinement removes the fit's bias
     same = dataclasses.replace(Settings.paper())
     assert optistrain.match(ref, cur, same, search=4).u.tobytes() == paper.u.tobytes()
+
+
+def test_readme_table_is_the_generated_one():
+    from optistrain.settings.docs import markdown_table
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    start = readme.index("<!-- settings-table:start")
+    block = readme[readme.index("\n", start) + 1:readme.index("<!-- settings-table:end -->")]
+    assert block == markdown_table(), "regenerate the README table: optistrain.settings.docs.markdown_table()"
