@@ -8,6 +8,7 @@ add_library(optistrain_core STATIC
   src/match/propagate.cpp
   src/filter/outliers.cpp
   src/filter/smooth.cpp
+  src/filter/fill.cpp
   src/strain/gradient.cpp
   src/strain/measures.cpp
   src/refine/bspline.cpp

@@ -1,5 +1,6 @@
 // Bindings of the vector filters (outlier replacement, smoothing): in place on numpy arrays.
 #include "common.hpp"
+#include "optistrain/filter/fill.hpp"
 #include "optistrain/filter/outliers.hpp"
 #include "optistrain/filter/smooth.hpp"
 
@@ -44,6 +45,16 @@ void register_filter(py::module_& m) {
       },
       py::arg("u").noconvert(), py::arg("status").noconvert(), py::arg("rows"), py::arg("cols"), py::arg("sigma"),
       "In place Gaussian smoothing of the valid points (sigma in grid units).");
+  m.def(
+      "fill_lost",
+      [](carray<double> u, carray<std::uint8_t> valid, int rows, int cols, int threads) {
+        check_field(u, valid, rows, cols);
+        require(threads >= 0, "threads must be >= 0");
+        py::gil_scoped_release release;
+        filter::fill_lost(u.mutable_data(), valid.data(), rows, cols, threads);
+      },
+      py::arg("u").noconvert(), py::arg("valid").noconvert(), py::arg("rows"), py::arg("cols"), py::arg("threads") = 0,
+      "In place: every invalid point gets a plane fit of its valid neighbours (growing windows).");
 }
 
 }  // namespace optistrain::bindings

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy
 import numpy.typing
 import typing
-__all__: list[str] = ['BSplineImage', 'MatchSettings', 'PropagationSettings', 'RefineOutcome', 'RefineSettings', 'RefineShape', 'Status', 'StrainMeasure', 'Subpixel', 'csm_surface', 'gaussian_smooth', 'interpolate_displacement', 'match_grid', 'match_points', 'match_propagate', 'refine_points', 'replace_anomalous_rms', 'replace_normalized_median', 'strain_gradient', 'strain_measures']
+__all__: list[str] = ['BSplineImage', 'MatchSettings', 'PropagationSettings', 'RefineOutcome', 'RefineSettings', 'RefineShape', 'Status', 'StrainMeasure', 'Subpixel', 'csm_surface', 'fill_lost', 'gaussian_smooth', 'interpolate_displacement', 'match_grid', 'match_points', 'match_propagate', 'refine_points', 'replace_anomalous_rms', 'replace_normalized_median', 'strain_gradient', 'strain_measures']
 class Status:
     """
     Per-point status codes (optistrain/status.hpp).
@@ -432,6 +432,10 @@ class BSplineImage:
 def csm_surface(ref: numpy.typing.NDArray[numpy.float32], cur: numpy.typing.NDArray[numpy.float32], x0: typing.SupportsInt | typing.SupportsIndex, y0: typing.SupportsInt | typing.SupportsIndex, block: typing.SupportsInt | typing.SupportsIndex, dx_min: typing.SupportsInt | typing.SupportsIndex, dx_max: typing.SupportsInt | typing.SupportsIndex, dy_min: typing.SupportsInt | typing.SupportsIndex, dy_max: typing.SupportsInt | typing.SupportsIndex, k: typing.SupportsFloat | typing.SupportsIndex, min_std: typing.SupportsFloat | typing.SupportsIndex) -> tuple:
     """
     CSM of the block with top-left (x0, y0) for each candidate; returns (values [dy, dx], window, status).
+    """
+def fill_lost(u: numpy.typing.NDArray[numpy.float64], valid: numpy.typing.NDArray[numpy.uint8], rows: typing.SupportsInt | typing.SupportsIndex, cols: typing.SupportsInt | typing.SupportsIndex, threads: typing.SupportsInt | typing.SupportsIndex = 0) -> None:
+    """
+    In place: every invalid point gets a plane fit of its valid neighbours (growing windows).
     """
 def gaussian_smooth(u: numpy.typing.NDArray[numpy.float64], status: numpy.typing.NDArray[numpy.uint8], rows: typing.SupportsInt | typing.SupportsIndex, cols: typing.SupportsInt | typing.SupportsIndex, sigma: typing.SupportsFloat | typing.SupportsIndex) -> None:
     """

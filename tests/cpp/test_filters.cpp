@@ -8,6 +8,7 @@
 #include <random>
 #include <vector>
 
+#include "optistrain/filter/fill.hpp"
 #include "optistrain/filter/outliers.hpp"
 #include "optistrain/filter/smooth.hpp"
 #include "optistrain/status.hpp"
@@ -219,3 +220,44 @@ TEST(GaussianSmooth, NonPositiveSigmaIsNoOp) {
 }
 
 }  // namespace
+
+// fill_lost: exact for an affine field where the first window with valid points spans a plane (a
+// small hole, a lost border column: extrapolation), the
+// mean where the valid points lie on a line, untouched valid points, independent of threads.
+TEST(FillLost, AffineFieldIsRecoveredExactly) {
+  const int rows = 23, cols = 31;
+  const std::size_t n = static_cast<std::size_t>(rows) * cols;
+  std::vector<double> truth(2 * n), u(2 * n);
+  std::vector<std::uint8_t> valid(n, 1);
+  for (int r = 0; r < rows; ++r)
+    for (int c = 0; c < cols; ++c) {
+      const std::size_t i = static_cast<std::size_t>(r) * cols + c;
+      truth[2 * i] = 0.5 + 0.01 * c - 0.02 * r;
+      truth[2 * i + 1] = -1.0 + 0.003 * c + 0.04 * r;
+      const bool hole = (r > 5 && r < 9 && c > 8 && c < 12) || c == cols - 1;  // a 3x3 hole, a lost column
+      valid[i] = hole ? 0 : 1;
+      u[2 * i] = hole ? 99.0 : truth[2 * i];
+      u[2 * i + 1] = hole ? -99.0 : truth[2 * i + 1];
+    }
+  std::vector<double> one = u, two = u;
+  optistrain::filter::fill_lost(one.data(), valid.data(), rows, cols, 1);
+  optistrain::filter::fill_lost(two.data(), valid.data(), rows, cols, 2);
+  for (std::size_t k = 0; k < 2 * n; ++k) {
+    EXPECT_NEAR(one[k], truth[k], 1e-9) << k;
+    EXPECT_EQ(one[k], two[k]) << k;  // same bits for any thread count
+  }
+}
+
+TEST(FillLost, CollinearNeighboursGiveTheirMeanAndNoValidPointChangesNothing) {
+  const int rows = 5, cols = 5;
+  std::vector<double> u(2 * 25, 7.0);
+  std::vector<std::uint8_t> valid(25, 0);
+  for (int c = 0; c < cols; ++c) valid[2 * cols + c] = 1, u[2 * (2 * cols + c)] = c, u[2 * (2 * cols + c) + 1] = 1.0;
+  optistrain::filter::fill_lost(u.data(), valid.data(), rows, cols);
+  EXPECT_DOUBLE_EQ(u[0], 1.0);   // (0, 0): the window of half-width 2 holds columns 0-2 of row 2: mean 1
+  EXPECT_DOUBLE_EQ(u[1], 1.0);
+  std::vector<double> w(2 * 25, 3.0);
+  std::vector<std::uint8_t> none(25, 0);
+  optistrain::filter::fill_lost(w.data(), none.data(), rows, cols);
+  for (double v : w) EXPECT_EQ(v, 3.0);
+}

@@ -5,7 +5,8 @@ neighbours, and the finite-difference displacement gradient that carries a sub-p
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
+
+from ...native import core
 
 __all__ = ["fill_lost", "grid_gradient", "gradient_correction", "lattice"]
 
@@ -16,77 +17,39 @@ def lattice(positions: np.ndarray, block: int) -> np.ndarray:
     return np.floor(positions - half + 0.5) + half
 
 
-def _window_sums(values: np.ndarray, radius: int) -> np.ndarray:
-    """Sum of `values` (rows, cols) over a (2 radius + 1)^2 window around each grid point."""
-    return ndimage.uniform_filter(values, size=2 * radius + 1, mode="constant", cval=0.0) * (2 * radius + 1) ** 2
-
-
-def fill_lost(d: np.ndarray, valid: np.ndarray, grid_shape: tuple[int, int]) -> np.ndarray:
-    """Estimate the displacement of invalid grid points from their valid neighbours.
+def fill_lost(d: np.ndarray, valid: np.ndarray, grid_shape: tuple[int, int], threads: int | None = None) -> np.ndarray:
+    """Estimate the displacement of invalid grid points from their valid neighbours, in place.
 
     Each invalid point gets the value at its own grid position of a plane (in grid coordinates)
     fitted by least squares to the valid points in the smallest window of half-width 2, 4, 8, ...
-    grid steps that holds at least 3 of them spread in two directions (exact for an affine field,
-    also when extrapolating at a border); their mean where they are all on a line. Valid points are
-    unchanged; with no valid point at all, nothing changes.
+    grid steps that holds at least one of them (a plane where 3 or more are spread in two
+    directions: exact for an affine field, also when extrapolating at a border; their mean where
+    they are on a line). Valid points are unchanged; with no valid point at all, nothing changes.
+    The work is in the core (``cpp/src/filter/fill.cpp``).
 
     Parameters
     ----------
     d : (n, 2) float64
-        Displacements on the grid, row-major; modified in place and returned.
+        Displacements on the grid, row-major, C-contiguous; modified in place and returned.
     valid : (n,) bool
         Points whose value is measured.
     grid_shape : (rows, cols)
     """
     rows, cols = grid_shape
-    todo = ~valid.reshape(rows, cols)
-    if not todo.any() or not valid.any():
-        return d
-    w = valid.reshape(rows, cols).astype(np.float64)
-    jj, ii = np.meshgrid(np.arange(cols, dtype=np.float64), np.arange(rows, dtype=np.float64))
-    dg = d.reshape(rows, cols, 2)
-    radius = 2
-    while todo.any():
-        s = _window_sums(w, radius)
-        sel = todo & (s >= 1)
-        if sel.any():
-            sx, sy = _window_sums(w * jj, radius)[sel], _window_sums(w * ii, radius)[sel]
-            sxx, syy = _window_sums(w * jj * jj, radius)[sel], _window_sums(w * ii * ii, radius)[sel]
-            sxy = _window_sums(w * jj * ii, radius)[sel]
-            n = s[sel]
-            mx, my = sx / n, sy / n
-            cxx, cyy, cxy = sxx / n - mx * mx, syy / n - my * my, sxy / n - mx * my
-            det = cxx * cyy - cxy * cxy
-            plane = (n >= 3) & (det > 0.05)
-            x0, y0 = jj[sel], ii[sel]
-            for c in range(2):
-                v = dg[..., c] * w
-                sd = _window_sums(v, radius)[sel]
-                sxd, syd = _window_sums(v * jj, radius)[sel], _window_sums(v * ii, radius)[sel]
-                md = sd / n
-                cxd, cyd = sxd / n - mx * md, syd / n - my * md
-                safe = np.where(plane, det, 1.0)
-                gx = np.where(plane, (cyy * cxd - cxy * cyd) / safe, 0.0)
-                gy = np.where(plane, (cxx * cyd - cxy * cxd) / safe, 0.0)
-                dg[..., c][sel] = md + gx * (x0 - mx) + gy * (y0 - my)
-            todo &= ~sel
-        if radius > max(rows, cols):
-            break
-        radius *= 2
+    core.fill_lost(d, np.ascontiguousarray(valid, dtype=np.uint8), rows, cols, 0 if threads is None else threads)
     return d
 
 
 def grid_gradient(d: np.ndarray, base_positions: np.ndarray, grid_shape: tuple[int, int]) -> np.ndarray:
-    """(n, 2, 2) gradient of d with respect to base-image positions (finite differences on the grid);
-    the grid needs at least 2 rows and 2 columns."""
+    """(n, 2, 2) gradient of d with respect to base-image positions: the paper's differences
+    between neighbouring grid points (central inside, one-sided at the border; the core's
+    ``gradient_differences``), zero where the grid directions are degenerate. The grid needs at
+    least 2 rows and 2 columns."""
     rows, cols = grid_shape
-    dg = d.reshape(rows, cols, 2)
-    pg = base_positions.reshape(rows, cols, 2)
-    dd_di, dd_dj = np.gradient(dg, axis=(0, 1))   # (rows, cols, 2) per grid axis
-    dp_di, dp_dj = np.gradient(pg, axis=(0, 1))
-    jd = np.stack([dd_dj, dd_di], axis=-1)         # [..., component, grid axis (j, i)]
-    jp = np.stack([dp_dj, dp_di], axis=-1)
-    return (jd @ np.linalg.inv(jp)).reshape(-1, 2, 2)  # d(d)/d(base position)
+    everywhere = np.ones(rows * cols, np.uint8)
+    grad, _ = core.strain_gradient(np.ascontiguousarray(base_positions, np.float64), np.ascontiguousarray(d, np.float64),
+                                   everywhere, rows, cols, 3, True)
+    return grad
 
 
 def gradient_correction(d: np.ndarray, base_positions: np.ndarray, frac: np.ndarray,
