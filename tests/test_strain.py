@@ -202,3 +202,16 @@ def test_pointwise_strain_from_the_icgn_shape_function():
     assert abs(e.mean(e.exx) - 0.01) < 45e-6 and abs(e.mean(e.eyy) + 0.003) < 45e-6
     with pytest.raises(ValueError, match="refine"):
         optistrain.strain(optistrain.match(ref, cur, block=32, step=16, search=8), method="shape")
+
+
+def test_strain_and_filters_do_not_depend_on_threads():
+    """Every OpenMP loop takes the threads setting: the same bits with 1 and 2 threads."""
+    field = synthetic.uniaxial(0.01, center=(127.5, 127.5))
+    ref, cur = synthetic.pair((256, 256), field=field, noise=1.0, seed=8)
+    one = optistrain.match(ref, cur, block=24, search=4, threads=1)
+    two = optistrain.match(ref, cur, block=24, search=4, threads=2)
+    assert one.u.tobytes() == two.u.tobytes()
+    for method in ("fit", "differences"):
+        a = optistrain.strain(one, method=method, threads=1)
+        b = optistrain.strain(one, method=method, threads=2)
+        assert a.grad.tobytes() == b.grad.tobytes() and a.von_mises.tobytes() == b.von_mises.tobytes()

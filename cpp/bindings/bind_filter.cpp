@@ -38,12 +38,14 @@ void register_filter(py::module_& m) {
       py::arg("threshold"), py::arg("eps"), py::arg("min_neighbours"), "In place; returns the number replaced.");
   m.def(
       "gaussian_smooth",
-      [](carray<double> u, carray<std::uint8_t> status, int rows, int cols, double sigma) {
+      [](carray<double> u, carray<std::uint8_t> status, int rows, int cols, double sigma, int threads) {
         check_field(u, status, rows, cols);
+        require(threads >= 0, "threads must be >= 0");
         py::gil_scoped_release release;
-        filter::gaussian_smooth(u.mutable_data(), status.data(), rows, cols, sigma);
+        filter::gaussian_smooth(u.mutable_data(), status.data(), rows, cols, sigma, threads);
       },
       py::arg("u").noconvert(), py::arg("status").noconvert(), py::arg("rows"), py::arg("cols"), py::arg("sigma"),
+      py::arg("threads") = 0,
       "In place Gaussian smoothing of the valid points (sigma in grid units).");
   m.def(
       "fill_lost",

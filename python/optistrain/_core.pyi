@@ -437,11 +437,11 @@ def fill_lost(u: numpy.typing.NDArray[numpy.float64], valid: numpy.typing.NDArra
     """
     In place: every invalid point gets a plane fit of its valid neighbours (growing windows).
     """
-def gaussian_smooth(u: numpy.typing.NDArray[numpy.float64], status: numpy.typing.NDArray[numpy.uint8], rows: typing.SupportsInt | typing.SupportsIndex, cols: typing.SupportsInt | typing.SupportsIndex, sigma: typing.SupportsFloat | typing.SupportsIndex) -> None:
+def gaussian_smooth(u: numpy.typing.NDArray[numpy.float64], status: numpy.typing.NDArray[numpy.uint8], rows: typing.SupportsInt | typing.SupportsIndex, cols: typing.SupportsInt | typing.SupportsIndex, sigma: typing.SupportsFloat | typing.SupportsIndex, threads: typing.SupportsInt | typing.SupportsIndex = 0) -> None:
     """
     In place Gaussian smoothing of the valid points (sigma in grid units).
     """
-def interpolate_displacement(points: numpy.typing.NDArray[numpy.float64], u: numpy.typing.NDArray[numpy.float64], valid: numpy.typing.NDArray[numpy.uint8], rows: typing.SupportsInt | typing.SupportsIndex, cols: typing.SupportsInt | typing.SupportsIndex, window: typing.SupportsInt | typing.SupportsIndex, query: numpy.typing.NDArray[numpy.float64], order: typing.SupportsInt | typing.SupportsIndex = 1) -> tuple[numpy.typing.NDArray[numpy.float64], numpy.typing.NDArray[numpy.uint8]]:
+def interpolate_displacement(points: numpy.typing.NDArray[numpy.float64], u: numpy.typing.NDArray[numpy.float64], valid: numpy.typing.NDArray[numpy.uint8], rows: typing.SupportsInt | typing.SupportsIndex, cols: typing.SupportsInt | typing.SupportsIndex, window: typing.SupportsInt | typing.SupportsIndex, query: numpy.typing.NDArray[numpy.float64], order: typing.SupportsInt | typing.SupportsIndex = 1, threads: typing.SupportsInt | typing.SupportsIndex = 0) -> tuple[numpy.typing.NDArray[numpy.float64], numpy.typing.NDArray[numpy.uint8]]:
     """
     Displacement (m, 2) at query points by a local plane (order 1) or quadratic (order 2) fit, and its (m,) validity.
     """
@@ -469,11 +469,11 @@ def replace_normalized_median(u: numpy.typing.NDArray[numpy.float64], status: nu
     """
     In place; returns the number replaced.
     """
-def strain_gradient(points: numpy.typing.NDArray[numpy.float64], u: numpy.typing.NDArray[numpy.float64], valid: numpy.typing.NDArray[numpy.uint8], rows: typing.SupportsInt | typing.SupportsIndex, cols: typing.SupportsInt | typing.SupportsIndex, window: typing.SupportsInt | typing.SupportsIndex, differences: bool) -> tuple[numpy.typing.NDArray[numpy.float64], numpy.typing.NDArray[numpy.uint8]]:
+def strain_gradient(points: numpy.typing.NDArray[numpy.float64], u: numpy.typing.NDArray[numpy.float64], valid: numpy.typing.NDArray[numpy.uint8], rows: typing.SupportsInt | typing.SupportsIndex, cols: typing.SupportsInt | typing.SupportsIndex, window: typing.SupportsInt | typing.SupportsIndex, differences: bool, threads: typing.SupportsInt | typing.SupportsIndex = 0) -> tuple[numpy.typing.NDArray[numpy.float64], numpy.typing.NDArray[numpy.uint8]]:
     """
     Displacement gradient (n, 2, 2) [[dux/dx, dux/dy], [duy/dx, duy/dy]] and its (n,) validity.
     """
-def strain_measures(grad: numpy.typing.NDArray[numpy.float64], valid: numpy.typing.NDArray[numpy.uint8], of: StrainMeasure) -> tuple[numpy.typing.NDArray[numpy.float64], numpy.typing.NDArray[numpy.float64], numpy.typing.NDArray[numpy.uint8]]:
+def strain_measures(grad: numpy.typing.NDArray[numpy.float64], valid: numpy.typing.NDArray[numpy.uint8], of: StrainMeasure, threads: typing.SupportsInt | typing.SupportsIndex = 0) -> tuple[numpy.typing.NDArray[numpy.float64], numpy.typing.NDArray[numpy.float64], numpy.typing.NDArray[numpy.uint8]]:
     """
     tensors (n, 3, 3): [small, green, log] x [exx, eyy, exy]; principal (n, 4): e1, e2, angle, von Mises of measure `of`; validity (n,).
     """

@@ -12,10 +12,11 @@
 #include <vector>
 
 #include "optistrain/status.hpp"
+#include "threads.hpp"
 
 namespace optistrain::filter {
 
-void gaussian_smooth(double* u, const std::uint8_t* status, int rows, int cols, double sigma) {
+void gaussian_smooth(double* u, const std::uint8_t* status, int rows, int cols, double sigma, int threads) {
   if (!(sigma > 0.0)) return;
   const int radius = static_cast<int>(std::ceil(3.0 * sigma));
   std::vector<double> w(2 * radius + 1);
@@ -23,7 +24,7 @@ void gaussian_smooth(double* u, const std::uint8_t* status, int rows, int cols, 
   const std::size_t n = static_cast<std::size_t>(rows) * cols;
   std::vector<double> out(u, u + 2 * n);
   auto valid = [&](std::size_t k) { return is_valid(static_cast<Status>(status[k])); };
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) num_threads(thread_count(threads))
   for (int r = 0; r < rows; ++r)
     for (int c = 0; c < cols; ++c) {
       const std::size_t i = static_cast<std::size_t>(r) * cols + c;

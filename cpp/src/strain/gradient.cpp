@@ -5,6 +5,8 @@
 // so the normal equations are well conditioned in pixels or millimetres alike.
 #include "optistrain/strain/gradient.hpp"
 
+#include "threads.hpp"
+
 #include <Eigen/Dense>
 
 #include <algorithm>
@@ -101,9 +103,9 @@ bool direction(const double* points, const double* u, const std::uint8_t* valid,
 }  // namespace
 
 void gradient_fit(const double* points, const double* u, const std::uint8_t* valid, int rows, int cols, int window,
-                  double* grad, std::uint8_t* grad_valid) {
+                  double* grad, std::uint8_t* grad_valid, int threads) {
   const int h = window / 2;
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) num_threads(thread_count(threads))
   for (int r = 0; r < rows; ++r)
     for (int c = 0; c < cols; ++c) {
       const std::size_t i = static_cast<std::size_t>(r) * cols + c;
@@ -116,8 +118,8 @@ void gradient_fit(const double* points, const double* u, const std::uint8_t* val
 }
 
 void gradient_differences(const double* points, const double* u, const std::uint8_t* valid, int rows, int cols,
-                          double* grad, std::uint8_t* grad_valid) {
-#pragma omp parallel for schedule(static)
+                          double* grad, std::uint8_t* grad_valid, int threads) {
+#pragma omp parallel for schedule(static) num_threads(thread_count(threads))
   for (int r = 0; r < rows; ++r)
     for (int c = 0; c < cols; ++c) {
       const std::size_t i = static_cast<std::size_t>(r) * cols + c;
@@ -138,10 +140,11 @@ void gradient_differences(const double* points, const double* u, const std::uint
 }
 
 void interpolate_fit(const double* points, const double* u, const std::uint8_t* valid, int rows, int cols,
-                     int window, int order, const double* query, int nq, double* out, std::uint8_t* out_valid) {
+                     int window, int order, const double* query, int nq, double* out, std::uint8_t* out_valid,
+                     int threads) {
   const int h = window / 2;
   const std::size_t n = static_cast<std::size_t>(rows) * cols;
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) num_threads(thread_count(threads))
   for (int q = 0; q < nq; ++q) {
     const Eigen::Vector2d X(query[2 * q], query[2 * q + 1]);
     std::size_t best = 0;

@@ -4,6 +4,8 @@
 // form; equivalent (von Mises) strain under incompressibility.
 #include "optistrain/strain/measures.hpp"
 
+#include "threads.hpp"
+
 #include <Eigen/Dense>
 
 #include <cmath>
@@ -31,8 +33,8 @@ Principal principal_of(const Eigen::Matrix2d& e) {
 }  // namespace
 
 void measures(const double* grad, const std::uint8_t* valid, std::size_t n, Measure of, double* tensors,
-              double* principal, std::uint8_t* out_valid) {
-#pragma omp parallel for schedule(static)
+              double* principal, std::uint8_t* out_valid, int threads) {
+#pragma omp parallel for schedule(static) num_threads(thread_count(threads))
   for (long li = 0; li < static_cast<long>(n); ++li) {
     const std::size_t i = static_cast<std::size_t>(li);
     Eigen::Matrix2d G;

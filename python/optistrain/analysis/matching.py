@@ -168,7 +168,7 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
     if m.outliers is not None:
         replace_outliers_arrays(u, status, grid_shape, m.outliers, factor=m.outlier_factor, floor=m.outlier_floor,
                                 threshold=m.median_threshold, eps=m.median_eps)
-    core.gaussian_smooth(u, status, *grid_shape, m.smooth)
+    core.gaussian_smooth(u, status, *grid_shape, m.smooth, 0 if threads is None else threads)
 
     record = settings_record(s, block, step, search, min_std, roi is not None)
     record["calibration"] = None if calibration is None else calibration.to_dict()

@@ -248,7 +248,8 @@ def _shape_gradient(result, f: Frames) -> np.ndarray:
     return np.ascontiguousarray(np.where(np.isfinite(g), g, 0.0))
 
 
-def strain(result, window: int = 5, *, method: str = "fit", measure: str = "small") -> StrainField:
+def strain(result, window: int = 5, *, method: str = "fit", measure: str = "small",
+           threads: int | None = None) -> StrainField:
     """Strain field of a displacement field (method.md §8).
 
     Parameters
@@ -272,6 +273,8 @@ def strain(result, window: int = 5, *, method: str = "fit", measure: str = "smal
     measure : {"small", "green", "log"}
         The measure exposed as ``exx``, ``eyy``, ``exy`` and used for ``e1``, ``e2``, ``angle`` and
         ``von_mises``. All three tensors are always available (``.small``, ``.green``, ``.log``).
+    threads : int, optional
+        OpenMP threads (default: all); results do not depend on it.
 
     Returns
     -------
@@ -285,6 +288,9 @@ def strain(result, window: int = 5, *, method: str = "fit", measure: str = "smal
     if measure not in MEASURES:
         raise ValueError(f"measure must be one of {tuple(MEASURES)}, got {measure!r}")
     window = 3 if method == "differences" else (1 if method == "shape" else _window(window))
+    nthreads = 0 if threads is None else int(threads)
+    if nthreads < 0:
+        raise ValueError(f"threads must be >= 1, got {threads!r}")
     f = as_frames(result)
     shape_gradient = _shape_gradient(result, f) if method == "shape" else None
     rows, cols = f.grid_shape
@@ -297,8 +303,9 @@ def strain(result, window: int = 5, *, method: str = "fit", measure: str = "smal
         if shape_gradient is not None:
             g, ok = shape_gradient[t], f.valid[t]
         else:
-            g, ok = core.strain_gradient(f.points, f.u[t], f.valid[t], rows, cols, window, method == "differences")
-        tens, prin, ok = core.strain_measures(g, ok, MEASURES[measure])
+            g, ok = core.strain_gradient(f.points, f.u[t], f.valid[t], rows, cols, window, method == "differences",
+                                         nthreads)
+        tens, prin, ok = core.strain_measures(g, ok, MEASURES[measure], nthreads)
         grad[t], tensors[t], principal[t], valid[t] = g, tens, prin, ok.astype(bool)
     grad[~valid] = 0.0
     if not f.sequence:

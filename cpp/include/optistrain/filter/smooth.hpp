@@ -10,6 +10,6 @@ namespace optistrain::filter {
 // to the valid points around it: the Gaussian-weighted mean in a full neighbourhood, and
 // unbiased for linear fields at borders and holes. Invalid points are neither used nor changed.
 // sigma <= 0 leaves u unchanged.
-void gaussian_smooth(double* u, const std::uint8_t* status, int rows, int cols, double sigma);
+void gaussian_smooth(double* u, const std::uint8_t* status, int rows, int cols, double sigma, int threads = 0);
 
 }  // namespace optistrain::filter

@@ -21,6 +21,6 @@ enum class Measure : int { small = 0, green = 1, log = 2 };
 //     (von Mises with incompressibility, e3 = -(e1 + e2): equals e1 in incompressible uniaxial tension).
 // out_valid = valid && det F > 0 (a folded element has no strain). Invalid points get zeros.
 void measures(const double* grad, const std::uint8_t* valid, std::size_t n, Measure of, double* tensors,
-              double* principal, std::uint8_t* out_valid);
+              double* principal, std::uint8_t* out_valid, int threads = 0);
 
 }  // namespace optistrain::strain

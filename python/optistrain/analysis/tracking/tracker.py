@@ -63,6 +63,7 @@ class Tracker:
         self.settings, self.roi = core_settings, roi
         self.refine = refine
         self.measure = measure  # the per-point work of a frame (measure_points, or a cluster's tiles)
+        self.threads = 0 if settings.run.threads is None else settings.run.threads
         self.fraction_gradient = fraction_gradient
         self.active_u8 = None if active.all() else active.astype(np.uint8)
         self.state: TrackerState | None = None
@@ -117,10 +118,10 @@ class Tracker:
         if m.outliers is not None:
             replace_outliers_arrays(d, status, self.grid_shape, m.outliers, factor=m.outlier_factor,
                                     floor=m.outlier_floor, threshold=m.median_threshold, eps=m.median_eps)
-        core.gaussian_smooth(d, status, *self.grid_shape, m.smooth)
+        core.gaussian_smooth(d, status, *self.grid_shape, m.smooth, self.threads)
         valid = is_valid(status)
         d[~valid] = d_pred[~valid]
-        fill_lost(d, valid, self.grid_shape)
+        fill_lost(d, valid, self.grid_shape, self.threads)
         if self.fraction_gradient:
             d += gradient_correction(d, st.centres + st.frac, st.frac, self.grid_shape)
         u = st.base_u + d
