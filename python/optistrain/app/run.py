@@ -27,6 +27,8 @@ __all__ = ["RunData", "gauge_set", "load_calibration", "load_run", "read_gauges"
 
 
 def roi_mask(roi, shape: tuple[int, int]) -> np.ndarray | None:
+    """The region of interest of a configuration as a boolean image of `shape`: a mask image's
+    non-zero pixels, or the pixels (x, y) with x0 <= x <= x1 and y0 <= y <= y1 of a rectangle."""
     if roi is None:
         return None
     if isinstance(roi, str):
@@ -38,8 +40,12 @@ def roi_mask(roi, shape: tuple[int, int]) -> np.ndarray | None:
             raise ConfigError(f"roi: the mask {roi} has shape {img.shape}, the frames {tuple(shape)}")
         return img > 0
     x0, y0, x1, y1 = roi
-    ys, xs = np.mgrid[0:shape[0], 0:shape[1]]
-    return (xs >= x0) & (xs <= x1) & (ys >= y0) & (ys <= y1)
+    mask = np.zeros(shape, dtype=bool)  # set by slices: no coordinate grid of the whole frame
+    c0, c1 = max(0, int(np.ceil(x0))), min(shape[1] - 1, int(np.floor(x1)))
+    r0, r1 = max(0, int(np.ceil(y0))), min(shape[0] - 1, int(np.floor(y1)))
+    if c1 >= c0 and r1 >= r0:
+        mask[r0:r1 + 1, c0:c1 + 1] = True
+    return mask
 
 
 def load_calibration(cfg: dict):
