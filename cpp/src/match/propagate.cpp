@@ -26,23 +26,48 @@ struct Grid {
   }
 };
 
-// Seed positions spread evenly over the grid, each moved to the nearest pending point.
+// The pending point nearest (Euclidean, in grid units; the lowest index among equals) to the grid
+// position (r, c) that is not already taken, found by rings of growing Chebyshev radius around it:
+// a ring of radius R holds no point closer than R - 0.5, so the search stops as soon as that
+// exceeds the best distance found. -1 when no point is pending.
+std::ptrdiff_t nearest_pending(const Grid& g, const std::vector<std::uint8_t>& state,
+                               const std::vector<std::uint8_t>& taken, double r, double c) {
+  const int r0 = static_cast<int>(std::lround(r)), c0 = static_cast<int>(std::lround(c));
+  std::ptrdiff_t best = -1;
+  double best_d = 0.0;
+  const int max_ring = std::max(g.rows, g.cols) + 1;
+  for (int ring = 0; ring <= max_ring; ++ring) {
+    if (best >= 0 && ring - 0.5 > std::sqrt(best_d)) break;
+    for (int rr = r0 - ring; rr <= r0 + ring; ++rr) {
+      if (rr < 0 || rr >= g.rows) continue;
+      const bool edge_row = rr == r0 - ring || rr == r0 + ring;
+      for (int cc = c0 - ring; cc <= c0 + ring; cc += edge_row ? 1 : 2 * ring) {
+        if (cc >= 0 && cc < g.cols) {
+          const std::ptrdiff_t k = static_cast<std::ptrdiff_t>(rr) * g.cols + cc;
+          if (state[k] == kPending && !taken[k]) {
+            const double dr = rr - r, dc = cc - c, d = dr * dr + dc * dc;
+            if (best < 0 || d < best_d || (d == best_d && k < best)) best = k, best_d = d;
+          }
+        }
+        if (ring == 0) break;
+      }
+    }
+  }
+  return best;
+}
+
+// Seed positions spread evenly over the grid, each moved to the nearest pending point. The cost
+// grows with the distance to the nearest pending point, not with the grid size.
 std::vector<std::ptrdiff_t> spread_seeds(const Grid& g, const std::vector<std::uint8_t>& state, int wanted) {
   std::vector<std::ptrdiff_t> seeds;
+  std::vector<std::uint8_t> taken(state.size(), 0);
   const int side = std::max(1, static_cast<int>(std::lround(std::sqrt(std::max(1, wanted)))));
   for (int i = 0; i < side; ++i)
     for (int j = 0; j < side; ++j) {
       const double r = (2.0 * i + 1.0) * g.rows / (2.0 * side) - 0.5;
       const double c = (2.0 * j + 1.0) * g.cols / (2.0 * side) - 0.5;
-      std::ptrdiff_t best = -1;
-      double best_d = 0.0;
-      for (std::ptrdiff_t k = 0; k < static_cast<std::ptrdiff_t>(state.size()); ++k) {
-        if (state[k] != kPending || std::find(seeds.begin(), seeds.end(), k) != seeds.end()) continue;
-        const double dr = static_cast<double>(k / g.cols) - r, dc = static_cast<double>(k % g.cols) - c;
-        const double d = dr * dr + dc * dc;
-        if (best < 0 || d < best_d) best = k, best_d = d;
-      }
-      if (best >= 0) seeds.push_back(best);
+      const std::ptrdiff_t best = nearest_pending(g, state, taken, r, c);
+      if (best >= 0) seeds.push_back(best), taken[best] = 1;
     }
   std::sort(seeds.begin(), seeds.end());
   return seeds;
@@ -74,18 +99,23 @@ std::size_t match_propagate(const ImageView& ref, const ImageView& cur, const do
   const int threads = settings.threads > 0 ? settings.threads : omp_get_max_threads();
   std::size_t full_searches = 0;
   std::vector<std::ptrdiff_t> batch;
-  std::vector<std::uint8_t> fell_back;
+  std::vector<std::uint8_t> fell_back, queued(n, 0);
   bool seeding = true;
   while (true) {
-    // The next batch: seeds, or every pending point touching a usable matched one.
+    // The next batch: seeds, or every pending point touching a usable matched one. Points become
+    // usable only in the batch just done, so the pending neighbours of that batch's usable points
+    // are exactly that set (no scan of the whole grid per wave); sorted, as a scan would give them.
     if (!seeding) {
-      batch.clear();
-      for (std::ptrdiff_t i = 0; i < static_cast<std::ptrdiff_t>(n); ++i) {
-        if (state[i] != kPending) continue;
-        bool touches = false;
-        grid.for_neighbours(i, [&](std::ptrdiff_t k) { touches = touches || usable(k); });
-        if (touches) batch.push_back(i);
+      std::vector<std::ptrdiff_t> next;
+      for (const std::ptrdiff_t b : batch) {
+        if (!usable(b)) continue;
+        grid.for_neighbours(b, [&](std::ptrdiff_t k) {
+          if (state[k] == kPending && !queued[k]) queued[k] = 1, next.push_back(k);
+        });
       }
+      std::sort(next.begin(), next.end());
+      for (const std::ptrdiff_t k : next) queued[k] = 0;
+      batch.swap(next);
     }
     if (seeding || batch.empty()) {
       batch = spread_seeds(grid, state, prop.seeds);  // start, or regions no wave can reach
