@@ -8,7 +8,7 @@ import numpy as np
 
 from ..data.field import Field
 from ..native import core, match_struct, propagation_struct
-from ..settings import SEARCH_PAIR, Settings, check_section_keys
+from ..settings import SEARCH_PAIR, Settings, with_overrides
 from ..settings.docs import options_section
 from .filters import replace_outliers_arrays
 from .grid import block_grid, default_block, inside_roi
@@ -24,13 +24,7 @@ MATCH_EXTRA = ("threads",)
 
 def match_settings(settings: Settings | None, overrides: dict, where: str = "match") -> Settings:
     """`settings` (default: ``Settings.default()``) with keyword overrides, validated."""
-    if settings is None:
-        settings = Settings.default()
-    elif not isinstance(settings, Settings):
-        raise TypeError(f"settings must be an optistrain.Settings (e.g. Settings.paper()), got "
-                        f"{type(settings).__name__}; give other options by name (e.g. block=32)")
-    check_section_keys(overrides, MATCH_SECTIONS, where, MATCH_EXTRA)
-    return settings.replace(**overrides)
+    return with_overrides(settings, overrides, MATCH_SECTIONS, where, MATCH_EXTRA)
 
 
 def default_min_std(ref: np.ndarray) -> float:

@@ -293,6 +293,19 @@ def _plain(value):
     return value
 
 
+def with_overrides(settings: Settings | None, overrides: dict, sections: tuple[str, ...], where: str,
+                   extra: tuple[str, ...] = ()) -> Settings:
+    """`settings` (default: ``Settings.default()``) with the keyword `overrides` of a function that
+    takes the options of `sections` (and `extra`), validated; `where` names the function."""
+    if settings is None:
+        settings = Settings.default()
+    elif not isinstance(settings, Settings):
+        raise TypeError(f"settings must be an optistrain.Settings (e.g. Settings.paper()), got "
+                        f"{type(settings).__name__}; give other options by name (e.g. block=32)")
+    check_section_keys(overrides, sections, where, extra)
+    return settings.replace(**overrides)
+
+
 def check_section_keys(keys, sections: tuple[str, ...], where: str, extra: tuple[str, ...] = ()) -> None:
     """Refuse option names outside `sections` and `extra` (e.g. a tracking option passed to ``match``)."""
     allowed = [o.key for name in sections for o in OPTIONS[name]] + list(extra)

@@ -32,7 +32,7 @@ from ...data.track_result import Track
 from ...io import results_file as results
 from ...io.frames import FrameError, read_frames
 from ...native import match_struct
-from ...settings import SEARCH_TRACK, Settings, check_section_keys
+from ...settings import SEARCH_TRACK, Settings, with_overrides
 from ...settings.docs import options_section
 from ...version import __version__
 from ..grid import block_grid, inside_roi
@@ -51,13 +51,7 @@ TRACK_EXTRA = ("threads",)
 
 def track_settings(settings: Settings | None, overrides: dict, where: str = "track") -> Settings:
     """`settings` (default: ``Settings.default()``) with keyword overrides, validated for tracking."""
-    if settings is None:
-        settings = Settings.default()
-    elif not isinstance(settings, Settings):
-        raise TypeError(f"settings must be an optistrain.Settings (e.g. Settings.paper()), got "
-                        f"{type(settings).__name__}; give other options by name (e.g. block=32)")
-    check_section_keys(overrides, TRACK_SECTIONS, where, TRACK_EXTRA)
-    s = settings.replace(**overrides)
+    s = with_overrides(settings, overrides, TRACK_SECTIONS, where, TRACK_EXTRA)
     if s.match.strategy != "full":
         raise ValueError('strategy="propagate" is for image pairs; tracking searches around each point\'s '
                          'prediction (strategy="full")')
