@@ -49,13 +49,14 @@ void register_filter(py::module_& m) {
       "In place Gaussian smoothing of the valid points (sigma in grid units).");
   m.def(
       "fill_lost",
-      [](carray<double> u, carray<std::uint8_t> valid, int rows, int cols, int threads) {
+      [](carray<double> u, carray<std::uint8_t> valid, int rows, int cols, int threads, int max_radius) {
         check_field(u, valid, rows, cols);
-        require(threads >= 0, "threads must be >= 0");
+        require(threads >= 0 && max_radius >= 0, "threads and max_radius must be >= 0");
         py::gil_scoped_release release;
-        filter::fill_lost(u.mutable_data(), valid.data(), rows, cols, threads);
+        filter::fill_lost(u.mutable_data(), valid.data(), rows, cols, threads, max_radius);
       },
       py::arg("u").noconvert(), py::arg("valid").noconvert(), py::arg("rows"), py::arg("cols"), py::arg("threads") = 0,
+      py::arg("max_radius") = 0,
       "In place: every invalid point gets a plane fit of its valid neighbours (growing windows).");
 }
 

@@ -433,7 +433,7 @@ def csm_surface(ref: numpy.typing.NDArray[numpy.float32], cur: numpy.typing.NDAr
     """
     CSM of the block with top-left (x0, y0) for each candidate; returns (values [dy, dx], window, status).
     """
-def fill_lost(u: numpy.typing.NDArray[numpy.float64], valid: numpy.typing.NDArray[numpy.uint8], rows: typing.SupportsInt | typing.SupportsIndex, cols: typing.SupportsInt | typing.SupportsIndex, threads: typing.SupportsInt | typing.SupportsIndex = 0) -> None:
+def fill_lost(u: numpy.typing.NDArray[numpy.float64], valid: numpy.typing.NDArray[numpy.uint8], rows: typing.SupportsInt | typing.SupportsIndex, cols: typing.SupportsInt | typing.SupportsIndex, threads: typing.SupportsInt | typing.SupportsIndex = 0, max_radius: typing.SupportsInt | typing.SupportsIndex = 0) -> None:
     """
     In place: every invalid point gets a plane fit of its valid neighbours (growing windows).
     """

@@ -55,7 +55,7 @@ class WindowSums {
 
 }  // namespace
 
-void fill_lost(double* u, const std::uint8_t* valid, int rows, int cols, int threads) {
+void fill_lost(double* u, const std::uint8_t* valid, int rows, int cols, int threads, int max_radius) {
   if (rows <= 0 || cols <= 0) return;
   const std::size_t n = static_cast<std::size_t>(rows) * cols;
   std::vector<std::size_t> todo;
@@ -95,7 +95,7 @@ void fill_lost(double* u, const std::uint8_t* valid, int rows, int cols, int thr
       }
       done[k] = 1;
     }
-    if (radius > std::max(rows, cols)) break;
+    if (radius > std::max(rows, cols) || (max_radius > 0 && radius >= max_radius)) break;
   }
 }
 

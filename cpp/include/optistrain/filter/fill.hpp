@@ -14,7 +14,9 @@ namespace optistrain::filter {
 // determinant > 0.05 grid units^4; exact for an affine field, also when extrapolating at a border),
 // their mean otherwise. Valid points are unchanged; with no valid point, nothing changes. The
 // window sums come from summed-area tables, so the cost is O(n) per window size whatever the size
-// of the lost regions. Results do not depend on `threads` (0: the OpenMP default).
-void fill_lost(double* u, const std::uint8_t* valid, int rows, int cols, int threads = 0);
+// of the lost regions. `max_radius` > 0 stops after the first window half-width >= it (points with
+// no valid point that close keep their value); 0: no limit. Results do not depend on `threads`
+// (0: the OpenMP default).
+void fill_lost(double* u, const std::uint8_t* valid, int rows, int cols, int threads = 0, int max_radius = 0);
 
 }  // namespace optistrain::filter

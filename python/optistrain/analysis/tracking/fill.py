@@ -17,7 +17,8 @@ def lattice(positions: np.ndarray, block: int) -> np.ndarray:
     return np.floor(positions - half + 0.5) + half
 
 
-def fill_lost(d: np.ndarray, valid: np.ndarray, grid_shape: tuple[int, int], threads: int | None = None) -> np.ndarray:
+def fill_lost(d: np.ndarray, valid: np.ndarray, grid_shape: tuple[int, int], threads: int | None = None,
+              max_radius: int | None = None) -> np.ndarray:
     """Estimate the displacement of invalid grid points from their valid neighbours, in place.
 
     Each invalid point gets the value at its own grid position of a plane (in grid coordinates)
@@ -34,9 +35,15 @@ def fill_lost(d: np.ndarray, valid: np.ndarray, grid_shape: tuple[int, int], thr
     valid : (n,) bool
         Points whose value is measured.
     grid_shape : (rows, cols)
+    threads : int, optional
+        OpenMP threads (default: all); results do not depend on it.
+    max_radius : int, optional
+        Largest window half-width (grid steps) to look in; points with no valid point that close
+        keep their value (None: no limit, every invalid point is filled when any point is valid).
     """
     rows, cols = grid_shape
-    core.fill_lost(d, np.ascontiguousarray(valid, dtype=np.uint8), rows, cols, 0 if threads is None else threads)
+    core.fill_lost(d, np.ascontiguousarray(valid, dtype=np.uint8), rows, cols, 0 if threads is None else threads,
+                   0 if max_radius is None else int(max_radius))
     return d
 
 
