@@ -1,8 +1,10 @@
 """Frame sources for long sequences (method.md §6): folders of images, multi-page TIFF files,
 videos and in-memory sequences, read lazily so that memory stays bounded by a few frames.
 
-Every source yields 2-D grey-level frames, colour converted by the one rule of
-:mod:`optistrain.io.grey` (BT.601 luma); grey frames keep their dtype.
+Every source yields 2-D grey-level frames made by the one rule of :mod:`optistrain.io.grey`
+(:func:`~optistrain.io.grey.grey_frame`: colour to BT.601 luma, grey frames keep their dtype);
+image files and TIFF pages are decoded by its reader, so a frame that cannot be decoded names the
+file, the codec and what to do.
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .grey import IMAGE_EXTENSIONS, TIFF_EXTENSIONS, ImageReadError, read_image, to_grey
+from .grey import (IMAGE_EXTENSIONS, TIFF_EXTENSIONS, ImageReadError, grey_frame, open_tiff, read_image,
+                   read_tiff_page, to_grey)
 
 VIDEO_EXTENSIONS = (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg")
 
@@ -99,17 +102,9 @@ class FrameSource:
         if frame is None:
             raise FrameError(index, name, "could not be read")
         try:
-            frame = to_grey(frame)
+            return grey_frame(frame)
         except ValueError as err:
             raise FrameError(index, name, str(err)) from None
-        if frame.size == 0:
-            raise FrameError(index, name, "is empty")
-        if frame.dtype not in (np.uint8, np.uint16, np.float32, np.float64):
-            if frame.dtype.kind in "iub":
-                frame = frame.astype(np.float32)  # e.g. int16/int32 TIFF: exact up to 2**24
-            else:
-                raise FrameError(index, name, f"unsupported dtype {frame.dtype}")
-        return frame
 
 
 class ImageFolder(FrameSource):
@@ -168,17 +163,16 @@ class ImageFolder(FrameSource):
 
 
 class TiffStack(FrameSource):
-    """The pages of a multi-page TIFF file, one frame per page (read one page at a time; the file
-    is open only while frames are being read)."""
+    """The pages of a multi-page TIFF or BigTIFF file, one frame per page, decoded by
+    :func:`optistrain.io.grey.read_tiff_page` (one page at a time; the file is open only while
+    frames are being read)."""
 
     seekable = True
 
     def __init__(self, path):
-        import tifffile
-
         self.path = str(path)
         self.description = self.path
-        with tifffile.TiffFile(self.path) as tif:
+        with open_tiff(self.path) as tif:
             self._pages = len(tif.pages)
 
     def __len__(self) -> int:
@@ -187,34 +181,32 @@ class TiffStack(FrameSource):
     def name(self, index: int) -> str:
         return f"{os.path.basename(self.path)}[page {index}]"
 
-    @staticmethod
-    def _page(tif, index: int):
+    def _page(self, tif, index: int) -> np.ndarray:
         try:
-            return tif.pages[index].asarray()
-        except Exception:  # noqa: BLE001 - a damaged page is "unreadable"
-            return None
+            return read_tiff_page(tif, index, self.path)
+        except ImageReadError as err:
+            raise FrameError(index, self.name(index), str(err)) from None
 
     def read(self, index: int) -> np.ndarray:
-        import tifffile
-
-        with tifffile.TiffFile(self.path) as tif:
+        with open_tiff(self.path) as tif:
             return self._check(index, self.name(index), self._page(tif, index))
 
     def _items(self, start):
-        import tifffile
-
-        with tifffile.TiffFile(self.path) as tif:
+        with open_tiff(self.path) as tif:
             for index in range(start, self._pages):
                 yield self.name(index), float("nan"), self._page(tif, index)
 
 
 class Video(FrameSource):
-    """The frames of a video file, decoded in order by OpenCV (FFmpeg backend).
+    """The frames of a video file, decoded in order by OpenCV (its FFmpeg backend: FFV1, MJPG,
+    MPEG-4, H.264, ... as far as the OpenCV build has the decoder).
 
-    The container's frame count is taken as the length; a video that ends before it (truncated
-    file) raises :class:`FrameError` for the first missing frame. Timestamps are the decoder's
-    positions in seconds. Reading from frame k decodes (and discards) the k frames before it, as
-    seeking is not frame-exact for every codec.
+    The container's frame count is taken as the length (a container that announces none is
+    decoded once through to count its frames); a video that ends before it (truncated file)
+    raises :class:`FrameError` for the first missing frame. Timestamps are the decoder's positions
+    in seconds. Reading from frame k decodes (and discards) the k frames before it, as seeking is
+    not frame-exact for every codec. Colour frames become grey by the rule of
+    :mod:`optistrain.io.grey`.
     """
 
     def __init__(self, path):
@@ -224,11 +216,25 @@ class Video(FrameSource):
         self.description = self.path
         if not os.path.isfile(self.path):
             raise FileNotFoundError(f"video file not found: {self.path}")
-        cap = cv2.VideoCapture(self.path)
-        if not cap.isOpened():
-            raise ValueError(f"cannot open video {self.path} (no decoder for it in this OpenCV build?)")
-        self._count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-        cap.release()
+        if os.path.getsize(self.path) == 0:
+            raise ValueError(f"{self.path}: empty file (0 bytes), not a video")
+        cap = cv2.VideoCapture(self.path, cv2.CAP_FFMPEG)
+        try:
+            if not cap.isOpened():
+                raise ValueError(f"{self.path}: OpenCV cannot open it as a video (damaged, not a video, or a "
+                                 f"container its FFmpeg does not read); {_CONVERT_VIDEO}")
+            self.codec = _fourcc(cap)
+            self._count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+            ok, _ = cap.read()
+            if not ok:
+                raise ValueError(f"{self.path}: OpenCV opens it but cannot decode its first frame (codec "
+                                 f"{self.codec!r}: no decoder for it in this OpenCV build?); {_CONVERT_VIDEO}")
+            if self._count <= 0:  # no count in the container: count by decoding
+                self._count = 1
+                while cap.grab():
+                    self._count += 1
+        finally:
+            cap.release()
 
     def __len__(self) -> int:
         return self._count
@@ -239,19 +245,34 @@ class Video(FrameSource):
     def _items(self, start):
         import cv2
 
-        cap = cv2.VideoCapture(self.path)
+        cap = cv2.VideoCapture(self.path, cv2.CAP_FFMPEG)
         try:
             for index in range(self._count):
-                ok, img = cap.read()
+                ok = cap.grab() if index < start else None
+                if ok is None:
+                    ok, img = cap.read()
                 if not ok:
-                    raise FrameError(index, self.name(index), f"cannot be decoded: the video ends early "
-                                     f"(truncated?); its header announces {self._count} frames")
+                    raise FrameError(index, self.name(index), f"cannot be decoded (codec {self.codec!r}): the video "
+                                     f"ends early (truncated?); its header announces {self._count} frames")
                 if index < start:
                     continue
                 stamp = cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
                 yield self.name(index), stamp, to_grey(img, "BGR")
         finally:
             cap.release()
+
+
+_CONVERT_VIDEO = ("convert it to an image folder (e.g. ffmpeg -i VIDEO frames/f_%05d.png) "
+                  "or to an FFV1 or MJPG AVI")
+
+
+def _fourcc(cap) -> str:
+    """The codec's four-character code of an open VideoCapture (e.g. 'FFV1', 'avc1')."""
+    import cv2
+
+    code = int(cap.get(cv2.CAP_PROP_FOURCC))
+    text = "".join(chr((code >> (8 * k)) & 0xFF) for k in range(4))
+    return text if text.isprintable() and text.strip() else f"0x{code:08x}"
 
 
 class ArraySequence(FrameSource):
