@@ -158,7 +158,7 @@ def open_tiff(path):
         raise ImageReadError(f"{path}: damaged TIFF header ({type(exc).__name__}: {exc})") from None
     if len(tif.pages) == 0:
         tif.close()
-        raise ImageReadError(f"{path}: TIFF file without any image (damaged: no readable page)")
+        raise ImageReadError(f"{path}: TIFF file without a readable page (truncated or damaged)")
     return tif
 
 
