@@ -135,3 +135,23 @@ def test_to_mm_carries_the_shape_gradient_through_a_perspective_plane():
         np.testing.assert_allclose(mm.gradient[i], dQ @ np.linalg.inv(dP) - np.eye(2), atol=1e-8)
     # a pure scale leaves a gradient unchanged
     np.testing.assert_allclose(optistrain.Calibration.from_scale(0.02).to_mm(f).gradient, f.gradient, atol=1e-15)
+
+
+@pytest.mark.parametrize("turn", [0.0, np.pi])
+def test_plane_axes_run_the_way_the_image_does(cal, turn):
+    """Whichever of its two 180-degree orientations OpenCV finds the board in, the plane's x runs to
+    the right and y down in the image, with the origin at the top-left inner corner."""
+    centre = np.array([20.0, 12.5, 0.0])   # the 9 x 6 board's middle, mm
+    r = np.array([0.05, -0.08, turn])
+    R, _ = cv2.Rodrigues(r)
+    t = np.array([0.0, 0.0, 110.0]) - R @ centre
+    plane = optistrain.Calibration(camera_matrix=cal.camera_matrix, dist_coeffs=cal.dist_coeffs,
+                                   image_size=cal.image_size).set_plane(render(r, t), BOARD, SQUARE)
+    P = np.array([[5.0, 5.0, 0.0], [35.0, 5.0, 0.0], [5.0, 20.0, 0.0]])
+    pix, _ = cv2.projectPoints(P, r, t, K, DIST)
+    mm = plane.to_plane(pix.reshape(-1, 2), distorted=True)
+    expected = P[:, :2] if turn == 0 else np.array([40.0, 25.0]) - P[:, :2]   # board turned: origin opposite
+    np.testing.assert_allclose(mm, expected, atol=0.02)
+    x_step = plane.to_plane([[410.0, 300.0]]) - plane.to_plane([[400.0, 300.0]])
+    y_step = plane.to_plane([[400.0, 310.0]]) - plane.to_plane([[400.0, 300.0]])
+    assert x_step[0, 0] > 0.5 and y_step[0, 1] > 0.5

@@ -173,12 +173,18 @@ class Calibration:
 
     def set_plane(self, image, board=(9, 6), square: float = 5.0, *, distorted: bool = True) -> "Calibration":
         """Plane homography (undistorted px -> mm) from one view of the chessboard lying on the
-        specimen plane; board coordinates (mm) have their origin at the first inner corner."""
+        specimen plane. Plane coordinates (mm) run along the board's rows and columns, oriented
+        the way the image runs (x to the right, y down, within 90 degrees: OpenCV finds a board in
+        either of its two 180-degree orientations, and the one closer to the image's axes is
+        taken), with the origin at the inner corner that is then first (top left)."""
         (cols, rows), square, obj = _board(board, square)
         img = self.undistort(image) if (distorted and self.camera_matrix is not None) else np.asarray(image)
         corners = find_corners(img, (cols, rows))
         if corners is None:
             raise ValueError(f"no {cols}x{rows} chessboard found in the plane image")
+        along_x, along_y = corners[cols - 1] - corners[0], corners[-1] - corners[cols - 1]
+        if along_x[0] + along_y[1] < 0:  # board axes within 90 degrees of the image's: same corners, reversed
+            corners = corners[::-1].copy()
         cv2 = _cv2()
         H, _ = cv2.findHomography(corners, obj[:, :2].astype(np.float64), 0)
         self.homography = H / H[2, 2]
