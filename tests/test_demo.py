@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from optistrain.app.demo import run_demo
+from optistrain.analysis.calibration import Calibration
+from optistrain.app.demo import W, H, px_to_mm, run_demo
 
 
 def test_demo_gauges_match_the_truth(tmp_path):
@@ -13,6 +14,11 @@ def test_demo_gauges_match_the_truth(tmp_path):
     text = "\n".join(lines)
     assert "measured vs exact" in text and "E1" in text
     assert r["rms_cal"] < 0.5
+    # The calibration's plane frame is the one the demo's gauges are given in (x right, y down,
+    # origin at the board's top-left inner corner), so the gauges sit where they are meant to.
+    cal = Calibration.load(tmp_path / "demo" / "cal.json")
+    ideal = np.array([[40.0, 30.0], [W - 41.0, 30.0], [W / 2, H / 2], [40.0, H - 31.0]])
+    np.testing.assert_allclose(cal.to_plane(ideal), px_to_mm(ideal), atol=0.05)
     for name, exact in r["exact"].items():
         ok = r["valid"][name]
         assert ok.all(), name

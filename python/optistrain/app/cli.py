@@ -177,7 +177,8 @@ def cmd_report(args) -> int:
     data = load_run(args.results)
     out = Path(args.out) if args.out else Path(args.results).with_suffix("").parent / (
         Path(args.results).stem + "_report")
-    page = write_report(data, out, frame=args.frame, animate=args.animate)
+    page = write_report(data, out, frames=args.frame, animate=args.animate, colormap=args.colormap,
+                        progress=not args.quiet)
     print(f"report written to {page}")
     return 0
 
@@ -274,9 +275,15 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="figures and an HTML page from a results file")
     rep.add_argument("results", help="results file (.h5) written by optistrain run")
     rep.add_argument("--out", help="report folder (default RESULTS_report beside the results file)")
-    rep.add_argument("--frame", type=int, help="frame shown in the maps (default the last)")
+    rep.add_argument("--frame", type=int, nargs="+", metavar="FRAME",
+                     help="frames whose strain maps are shown (default: a third, two thirds and the end of the test)")
     rep.add_argument("--animate", choices=("none", "gif", "mp4"), default="gif",
                      help="animation of the von Mises strain map over the sequence (default gif)")
+    rep.add_argument("--colormap", default="uniform", metavar="NAME",
+                     help="'uniform' (default): perceptually uniform maps, viridis for magnitudes, cividis for the "
+                          "quality, cool-warm centred on zero for signed values; 'jet' or any matplotlib colour map "
+                          "name: that map for every map, over the data's range")
+    rep.add_argument("--quiet", action="store_true", help="no progress bar")
     rep.set_defaults(run=cmd_report)
 
     exp = sub.add_parser("export", help="export a results file as CSV tables or VTK files (ParaView)")

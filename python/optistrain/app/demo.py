@@ -209,17 +209,21 @@ def board_poses() -> list[tuple[np.ndarray, np.ndarray]]:
     return poses
 
 
-def write_scene(out: Path, frames: int = 32, seed: int = 0, echo=print) -> dict:
-    """Render the demo's frames, calibration views, ROI mask and load file under `out`; returns
-    the exact fields and readings."""
+def write_scene(out: Path, frames: int = 32, seed: int = 0, echo=print, progress: bool = False) -> dict:
+    """Render the demo's frames, calibration views, ROI mask and load file under `out` (with a
+    progress bar over the images when `progress`); returns the exact fields and readings."""
     import cv2
+    from tqdm.auto import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
     (out / "frames").mkdir(exist_ok=True)
     (out / "calibration").mkdir(exist_ok=True)
-    for k, (r, t) in enumerate(board_poses()):
-        cv2.imwrite(str(out / "calibration" / f"view_{k:02d}.png"), render_board(r, t))
-    cv2.imwrite(str(out / "calibration" / "plane.png"), render_board(np.zeros(3), PLANE_T))
+    poses = board_poses() + [(np.zeros(3), PLANE_T)]   # the last one lies on the specimen plane
+    bar = tqdm(total=len(poses) + frames, desc="render", unit="image", disable=not progress)
+    for k, (r, t) in enumerate(poses):
+        name = "plane.png" if k == len(poses) - 1 else f"view_{k:02d}.png"
+        cv2.imwrite(str(out / "calibration" / name), render_board(r, t))
+        bar.update()
 
     child = np.random.SeedSequence(seed)
     pattern = synthetic.speckle_pattern((H, W), radius=2.2, density=0.55, seed=np.random.default_rng(child),
@@ -232,6 +236,8 @@ def write_scene(out: Path, frames: int = 32, seed: int = 0, echo=print) -> dict:
     for t, f in enumerate(fields):
         img = render_frame(pattern, f, gains[t], offsets[t], maps, [seed, 1, t])
         cv2.imwrite(str(out / "frames" / f"frame_{t:03d}.png"), img)
+        bar.update()
+    bar.close()
 
     # ROI: the coupon in frame 0 (ideal = undistorted pixels), away from the frame's edges.
     ys, xs = np.mgrid[0:H, 0:W].astype(np.float64)
@@ -284,7 +290,7 @@ def run_demo(out: str | Path | None = None, frames: int = 32, seed: int = 0, ech
     echo(f"Rendering a synthetic tensile test into {out}:")
     echo(f"  {frames} frames {W}x{H} px of a speckled dog-bone coupon, strain ramp to 1.2 % with necking,")
     echo("  rigid drift, lighting change (gain 1 -> 0.85), lens distortion k1 = -0.10; 8 chessboard views + 1 on the specimen plane.")
-    scene = write_scene(out, frames, seed, echo)
+    scene = write_scene(out, frames, seed, echo, progress=progress)
     times["render"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
@@ -311,7 +317,7 @@ def run_demo(out: str | Path | None = None, frames: int = 32, seed: int = 0, ech
     report_path = None
     if report:
         clock = time.perf_counter()
-        report_path = write_report(data, out / "report")
+        report_path = write_report(data, out / "report", progress=progress)
         times["report"] = time.perf_counter() - clock
 
     exact, measured = scene["exact"], data.gauges
