@@ -9,6 +9,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+import warnings
 
 import cv2
 import numpy as np
@@ -19,6 +20,7 @@ from PIL import Image
 import optistrain
 from optistrain import synthetic
 from optistrain.app.cli import main
+from optistrain.app.run import load_run
 from optistrain.io.frames import read_frames
 from optistrain.io.grey import ImageReadError, read_image
 
@@ -407,8 +409,9 @@ def test_sundic_planar_lzw_tiffs_through_run(tmp_path, capsys):
     unknown, no ground truth. Checked here: the files decode through ``optistrain run``; nearly
     every point of the specimen band is valid in every frame; each displacement agrees with an
     independent estimate (OpenCV's exhaustive ZNCC template search with a parabolic sub-pixel peak,
-    which shares no code with optistrain); and the motion grows over the sequence (frames of a
-    test under increasing load), with the specimen's left end moving left."""
+    which shares no code with optistrain); the motion grows over the sequence (frames of a test
+    under increasing load), the specimen's left end moving left; and the strain is a stretching
+    along the beam that localises and grows, with contraction across the localisation."""
     from conftest import shared_data
 
     folder = shared_data("sundic_planar")
@@ -454,3 +457,19 @@ def test_sundic_planar_lzw_tiffs_through_run(tmp_path, capsys):
     assert np.all(np.diff(left - right) < 0), left - right              # measured -1.9, -4.1, -8.3, -34.6 px
     uy = np.where(t.valid & act, t.u[:, :, 1], np.nan)
     assert np.all(np.abs(np.nanmedian(uy[1:], axis=1)) < 0.5)          # along the beam: uy small
+
+    # What the strain shows: stretching along the beam that localises near x = 900 px and grows
+    # (a tensile neck: the beam contracts across there by the last frame).
+    data = load_run(out)
+    x = t.points.reshape(rows, cols, 2)[0, :, 0]
+    ok = (data.strain.valid & act).reshape(len(t), rows, cols)
+    with warnings.catch_warnings():   # columns without a valid strain (the edges) give NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        exx = np.nanmedian(np.where(ok, data.strain.exx.reshape(ok.shape), np.nan), axis=1)   # per column
+        eyy = np.nanmedian(np.where(ok, data.strain.eyy.reshape(ok.shape), np.nan), axis=1)
+    exx[np.isnan(exx)] = -np.inf
+    peak = np.nanargmax(exx, axis=1)
+    assert np.all((x[peak[1:]] > 800) & (x[peak[1:]] < 1000)), x[peak]                # measured 884-916 px
+    peaks = exx[np.arange(len(t)), peak] * 1e6
+    assert np.all(np.diff(peaks[1:]) > 0) and peaks[3] > 1e4 and peaks[4] > 5e4, peaks  # 2.4e3 .. 1.3e5 µε
+    assert eyy[4, peak[4]] < -1e-2 and eyy[3, peak[3]] < 0, eyy[:, peak[4]]             # -4.2e4, -2.4e3 µε
