@@ -248,6 +248,16 @@ def test_video(name, frames8, expected, tmp_path, capsys):
         assert t.valid[-1].all() and rms(t.u[-1] - synthetic.truth(FIELDS[-1], t.points)) < bound
 
 
+def test_damaged_videos_named(tmp_path, capsys):
+    (tmp_path / "empty.mp4").write_bytes(b"")
+    (tmp_path / "notes.avi").write_text("not a video", encoding="utf-8")
+    for name, message in (("empty.mp4", "empty file (0 bytes), not a video"),
+                          ("notes.avi", "OpenCV cannot open it as a video")):
+        code, err = run_cli(capsys, tmp_path / name, tmp_path / "r.h5")
+        assert code == 2 and err.count("\n") == 1 and f"{tmp_path / name}: {message}" in err, err
+        assert "convert it to an image folder" in err or "empty" in err, err
+
+
 # ---------------------------------------------------------------------------------------------
 # Colour, palette and other TIFF layouts: one grey rule (BT.601) for all
 # ---------------------------------------------------------------------------------------------

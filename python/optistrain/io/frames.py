@@ -20,7 +20,7 @@ import numpy as np
 from .grey import (IMAGE_EXTENSIONS, TIFF_EXTENSIONS, ImageReadError, grey_frame, open_tiff, read_image,
                    read_tiff_page, to_grey)
 
-VIDEO_EXTENSIONS = (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg")
+VIDEO_EXTENSIONS = (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".webm", ".wmv", ".mpg", ".mpeg")
 
 
 class FrameError(ValueError):
