@@ -21,6 +21,8 @@ from dataclasses import dataclass, field as dataclass_field
 
 import numpy as np
 
+from ..io.grey import to_grey
+
 __all__ = ["Calibration", "calibrate"]
 
 
@@ -35,7 +37,7 @@ def _cv2():
 def _gray8(image, name="image") -> np.ndarray:
     img = np.asarray(image)
     if img.ndim == 3 and img.shape[2] in (3, 4):
-        img = img[..., :3].mean(axis=2)
+        img = to_grey(img)   # the one colour rule of optistrain (BT.601 luma of RGB)
     if img.ndim != 2:
         raise ValueError(f"{name} must be a 2-D greyscale (or H x W x 3) image, got shape {img.shape}")
     if img.dtype != np.uint8:
