@@ -116,7 +116,8 @@ def _frames_arg(frames, T: int) -> list[int]:
     chosen = [int(frames)] if np.isscalar(frames) else [int(f) for f in frames]
     bad = [f for f in chosen if not 0 <= f < T]
     if not chosen or bad:
-        raise ValueError(f"--frame must be frames in 0..{T - 1}, got {list(frames) if not np.isscalar(frames) else frames}")
+        given = frames if np.isscalar(frames) else list(frames)
+        raise ValueError(f"--frame must be frames in 0..{T - 1}, got {given}")
     return sorted(set(chosen))
 
 
@@ -171,7 +172,8 @@ def write_report(data, out, frames: int | Iterable[int] | None = None, animate: 
                       lambda: plots.stress_strain(data, force, cfg["area"])))
     for t in chosen:
         steps.append(("strain", f"strain_frame_{t:04d}",
-                      f"Strain (µε, measure: {data.strain.measure}) at {plots.frame_label(data, t)}; gauges outlined.",
+                      f"Strain (µε, measure: {data.strain.measure}) at {plots.frame_label(data, t)}; "
+                      "gauges outlined.",
                       lambda t=t: plots.map_panel(data, plots.STRAIN_MAPS, t, image(t), colormap,
                                                   title=f"Strain (µε), {plots.frame_label(data, t)}")))
     steps += [
