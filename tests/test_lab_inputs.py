@@ -22,7 +22,7 @@ from optistrain import synthetic
 from optistrain.app.cli import main
 from optistrain.app.run import load_run
 from optistrain.io.frames import read_frames
-from optistrain.io.grey import ImageReadError, read_image
+from optistrain.io.grey import ImageReadError, grey_frame, read_image
 
 from conftest import rms
 
@@ -304,6 +304,10 @@ def test_palette_grey_alpha_and_miniswhite(tmp_path):
     assert np.array_equal(read_image(tmp_path / "grey_alpha.png"), idx)
     tifffile.imwrite(tmp_path / "white.tif", idx, photometric="miniswhite")
     assert np.array_equal(read_image(tmp_path / "white.tif"), 255 - idx)   # 0 is white in the file
+    tifffile.imwrite(tmp_path / "big_endian.tif", idx.astype(np.uint16) * 200, byteorder=">", compression="lzw")
+    got = read_image(tmp_path / "big_endian.tif")
+    assert got.dtype == np.uint16 and np.array_equal(got, idx.astype(np.uint16) * 200)
+    assert grey_frame(idx.astype(">u2")).dtype == np.uint16
     tifffile.imwrite(tmp_path / "int16.tif", idx.astype(np.int16) - 100)
     got = read_image(tmp_path / "int16.tif")
     assert got.dtype == np.float32 and np.array_equal(got, idx.astype(np.float32) - 100)

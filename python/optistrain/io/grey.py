@@ -83,6 +83,8 @@ def grey_frame(img, channel_order: str = "RGB") -> np.ndarray:
     if img is None:
         raise ValueError("no image data")
     frame = to_grey(img, channel_order)
+    if not frame.dtype.isnative:  # e.g. big-endian data: the same values in the machine's byte order
+        frame = frame.astype(frame.dtype.newbyteorder("="))
     if frame.size == 0:
         raise ValueError(f"is empty (shape {frame.shape})")
     if frame.dtype not in (np.uint8, np.uint16, np.float32, np.float64):
