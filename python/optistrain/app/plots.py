@@ -152,7 +152,12 @@ def _orient(ax):
 
 
 def _note(fig, data):
-    fig.text(0.01, 0.005, coordinate_note(data), fontsize=7, color="0.35", ha="left", va="bottom")
+    """The coordinate note under the figure, in a strip the constrained layout leaves free."""
+    height = 0.16 / fig.get_figheight()   # inches -> figure fraction
+    engine = fig.get_layout_engine()
+    if engine is not None and hasattr(engine, "set"):
+        engine.set(rect=(0, height, 1, 1 - height))
+    fig.text(0.01, 0.25 * height, coordinate_note(data), fontsize=7, color="0.35", ha="left", va="bottom")
 
 
 def _frame(data, t):
