@@ -24,7 +24,7 @@ from optistrain.app.run import load_run
 from optistrain.io.frames import read_frames
 from optistrain.io.grey import ImageReadError, grey_frame, read_image
 
-from conftest import rms
+from conftest import rms, shared_data
 
 SHAPE = (96, 128)
 CENTRE = ((SHAPE[1] - 1) / 2, (SHAPE[0] - 1) / 2)
@@ -427,8 +427,6 @@ def test_sundic_planar_lzw_tiffs_through_run(tmp_path, capsys):
     which shares no code with optistrain); the motion grows over the sequence (frames of a test
     under increasing load), the specimen's left end moving left; and the strain is a stretching
     along the beam that localises and grows, with contraction across the localisation."""
-    from conftest import shared_data
-
     folder = shared_data("sundic_planar")
     out = tmp_path / "sundic.h5"
     # The increments reach 25 px between frames 3 and 4, so a wider search than the default.
