@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..native import core
+from .strain_support import supported
 
 METHODS = ("fit", "differences", "shape")
 MEASURES = {"small": core.StrainMeasure.small, "green": core.StrainMeasure.green, "log": core.StrainMeasure.log}
@@ -248,7 +249,27 @@ def _shape_gradient(result, f: Frames) -> np.ndarray:
     return np.ascontiguousarray(np.where(np.isfinite(g), g, 0.0))
 
 
-def strain(result, window: int = 5, *, method: str = "fit", measure: str = "small") -> StrainField:
+def _statuses(result, f: Frames) -> np.ndarray | None:
+    """The (T, n) statuses of a result when it has them (which points were measurable), else None."""
+    status = getattr(result, "status", None)
+    if status is None:
+        return None
+    status = np.asarray(status)
+    want = f.valid.shape if f.sequence else f.valid.shape[1:]
+    if status.shape != want:
+        raise ValueError(f"result.status must have the shape of result.valid, {want}, got {status.shape}")
+    return status.reshape(f.valid.shape)
+
+
+def _support(support) -> float:
+    if isinstance(support, bool) or not isinstance(support, (int, float, np.integer, np.floating)) or \
+            not 0.0 <= float(support) <= 1.0:
+        raise ValueError(f"support must be a number from 0 to 1 (fraction of the window's points), got {support!r}")
+    return float(support)
+
+
+def strain(result, window: int = 5, *, method: str = "fit", measure: str = "small",
+           support: float = 0.5) -> StrainField:
     """Strain field of a displacement field (method.md §8).
 
     Parameters
@@ -272,21 +293,31 @@ def strain(result, window: int = 5, *, method: str = "fit", measure: str = "smal
     measure : {"small", "green", "log"}
         The measure exposed as ``exx``, ``eyy``, ``exy`` and used for ``e1``, ``e2``, ``angle`` and
         ``von_mises``. All three tensors are always available (``.small``, ``.green``, ``.log``).
+    support : float
+        Neighbour support a point's strain window needs (``"fit"`` and ``"differences"``; see
+        :mod:`optistrain.analysis.strain_support`): at least this fraction (0 to 1) of the window's
+        measurable points (those neither ``low_texture`` nor ``outside``, read from
+        ``result.status`` when it has one) valid, spread over half the window's rows and columns.
+        It keeps a valid point among lost ones from reading a strain from two or three neighbours.
+        0: only the fit's own rule (3 non-collinear points; the paper's method).
 
     Returns
     -------
     StrainField
         Per point (and per frame). Points whose strain is undefined (invalid themselves, fewer than
-        3 non-collinear valid points in the window, or det F <= 0) have ``valid`` False and zero
-        strain; if no point is valid the result is all-invalid rather than an error.
+        3 non-collinear valid points in the window, too little neighbour support, or det F <= 0)
+        have ``valid`` False and zero strain; if no point is valid the result is all-invalid rather
+        than an error.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if measure not in MEASURES:
         raise ValueError(f"measure must be one of {tuple(MEASURES)}, got {measure!r}")
     window = 3 if method == "differences" else (1 if method == "shape" else _window(window))
+    support = _support(support)
     f = as_frames(result)
     shape_gradient = _shape_gradient(result, f) if method == "shape" else None
+    status = _statuses(result, f) if method != "shape" and support > 0 else None
     rows, cols = f.grid_shape
     T, n = f.valid.shape
     grad = np.empty((T, n, 2, 2))
@@ -298,6 +329,8 @@ def strain(result, window: int = 5, *, method: str = "fit", measure: str = "smal
             g, ok = shape_gradient[t], f.valid[t]
         else:
             g, ok = core.strain_gradient(f.points, f.u[t], f.valid[t], rows, cols, window, method == "differences")
+            held = supported(f.valid[t], (rows, cols), window, support, None if status is None else status[t])
+            ok = (ok.astype(bool) & held).astype(np.uint8)
         tens, prin, ok = core.strain_measures(g, ok, MEASURES[measure])
         grad[t], tensors[t], principal[t], valid[t] = g, tens, prin, ok.astype(bool)
     grad[~valid] = 0.0

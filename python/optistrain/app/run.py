@@ -166,7 +166,8 @@ def load_run(path) -> RunData:
     elif tr.scale is not None and np.isfinite(tr.scale):
         cal = Calibration.from_scale(tr.scale)
     result = cal.to_mm(tr) if cal is not None and cal.units == "mm" else tr
-    sf = strain(result, window=cfg["strain_window"], measure=cfg["strain_measure"], method=cfg["strain_method"])
+    sf = strain(result, window=cfg["strain_window"], measure=cfg["strain_measure"], method=cfg["strain_method"],
+                support=cfg["strain_support"])
     readings, valid = read_gauges(cfg, result)
     time = None
     if cfg.get("fps"):

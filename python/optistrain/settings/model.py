@@ -141,6 +141,10 @@ class RunSettings:
     strain_method: str = option("fit", "strain from a local plane fit of the displacements ('fit'), the paper's "
                                 "differences ('differences'), or each subset's IC-GN shape function ('shape', needs "
                                 "refine = 'icgn')", "str", choices=("fit", "differences", "shape"))
+    strain_support: float = option(0.5, "least fraction of a strain window's measurable points (neither "
+                                   "low_texture nor outside) that must be valid, spread over half its rows and "
+                                   "columns, for the point to have a strain ('fit' and 'differences'; 0: any 3 "
+                                   "non-collinear points, the paper's method)", "float", minimum=0.0, maximum=1.0)
     strain_measure: str = option("small", "strain tensor shown in maps", "str", choices=("small", "green", "log"))
     fps: float | None = option(None, "frame rate (gives a time axis; videos carry their own)", "float",
                                unit="frames/s", minimum=1e-9)
@@ -253,12 +257,14 @@ class Settings:
         §5.2 Gaussian smoothing           ``smooth = 0.5`` grid units
         §6 base updated every N frames,   ``update = "every"``, ``every = 10``, search centred on
            search centred on the point    the current position (``predict = "previous"``)
+        §8 strain from differences of     ``strain_support = 0``: any three non-collinear valid
+           neighbouring blocks            neighbours give a strain
         ===============================  ============================================================
         """
         return cls().replace(normalize=False, min_score=-1.0, min_std=0.0, shift_iterations=0, refine=None,
                              prefilter=0.0, outliers="rms", outlier_factor=0.5, outlier_floor=0.0, smooth=0.5,
                              strategy="full", subpixel="gaussian", fit_window=3, k=0.2, update="every", every=10,
-                             predict="previous")
+                             predict="previous", strain_support=0.0)
 
     # -- flat access -----------------------------------------------------------------------------
     def replace(self, **overrides) -> Settings:
