@@ -14,7 +14,8 @@ from __future__ import annotations
 from . import _core as core
 from .settings import MatchSettings, RefineSettings
 
-__all__ = ["SUBPIXEL", "SHAPES", "MEASURES", "core", "match_struct", "propagation_struct", "refine_struct"]
+__all__ = ["SUBPIXEL", "SHAPES", "MEASURES", "core", "match_struct", "propagation_struct", "refine_struct",
+           "struct_with"]
 
 SUBPIXEL = {"gaussian": core.Subpixel.gaussian_lm, "gaussian_3point": core.Subpixel.gaussian_3point,
             "none": core.Subpixel.none}
@@ -38,6 +39,18 @@ def match_struct(m: MatchSettings, *, block: int, search: int, min_std: float, t
     s.gain, s.offset = 1.0, 0.0
     s.threads = 0 if threads is None else int(threads)
     return s
+
+
+def struct_with(struct, **changes):
+    """A copy of one of the core's settings structs with some fields changed (the original is kept:
+    a tracker reuses its struct every frame). The fields are the struct's bound attributes."""
+    copy = type(struct)()
+    for name, attr in vars(type(struct)).items():
+        if isinstance(attr, property) and attr.fset is not None:
+            setattr(copy, name, changes.pop(name) if name in changes else getattr(struct, name))
+    if changes:
+        raise AttributeError(f"{type(struct).__name__} has no field {', '.join(changes)}")
+    return copy
 
 
 def propagation_struct(m: MatchSettings) -> core.PropagationSettings:

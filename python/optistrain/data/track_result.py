@@ -63,7 +63,9 @@ class Track:
     complete : bool
         False for a run that stopped before the end of its sequence (interrupted, or an error).
     timing : dict
-        Seconds spent reading frames, matching and writing the results file (this process only).
+        Seconds spent reading frames, matching and writing the results file (this process only), and
+        ``"researched"``: the number of points the re-search of lost points measured again (summed
+        over its rounds and the frames of this process; 0 when nothing was lost).
     gradient : (T, n, 2, 2) float64 or None
         With ``refine="icgn"``: the total displacement gradient since frame 0,
         ``[[dux/dX, dux/dY], [duy/dX, duy/dY]]`` with respect to frame-0 positions (dimensionless),

@@ -122,6 +122,15 @@ class TrackSettings:
                                 maximum=1.0)
     predict: str = option("velocity", "search-centre prediction: extrapolate the last increment, or the last "
                           "position only", "str", choices=("velocity", "previous"))
+    research: str | None = option("neighbours", "re-search of points lost in a frame (search_edge, low_score, "
+                                  "fit_failed, refine_failed) before they are given up: 'neighbours' centres a new "
+                                  "search on the displacement of their matched neighbours, then widens the window "
+                                  "x4 per round up to max_search; 'widen' only widens around the prediction; none: "
+                                  "lost points stay lost (the paper's method)", "str",
+                                  choices=("neighbours", "widen", None))
+    max_search: int = option(64, "research: largest search half-width of a re-search (bounded by the image); "
+                             "only points valid in the previous frame are widened", "int", unit="px", minimum=1,
+                             maximum=65536)
     scale: float | None = option(None, "millimetres per pixel (a known uniform scale, when there is no calibration)",
                                  "float", unit="mm/px", minimum=1e-12, auto="pixels")
 
@@ -256,7 +265,8 @@ class Settings:
                                           (``outlier_floor = 0``)
         §5.2 Gaussian smoothing           ``smooth = 0.5`` grid units
         §6 base updated every N frames,   ``update = "every"``, ``every = 10``, search centred on
-           search centred on the point    the current position (``predict = "previous"``)
+           search centred on the point    the current position (``predict = "previous"``); lost
+                                          points are not searched again (``research = None``)
         §8 strain from differences of     ``strain_support = 0``: any three non-collinear valid
            neighbouring blocks            neighbours give a strain
         ===============================  ============================================================
@@ -264,7 +274,7 @@ class Settings:
         return cls().replace(normalize=False, min_score=-1.0, min_std=0.0, shift_iterations=0, refine=None,
                              prefilter=0.0, outliers="rms", outlier_factor=0.5, outlier_floor=0.0, smooth=0.5,
                              strategy="full", subpixel="gaussian", fit_window=3, k=0.2, update="every", every=10,
-                             predict="previous", strain_support=0.0)
+                             predict="previous", research=None, strain_support=0.0)
 
     # -- flat access -----------------------------------------------------------------------------
     def replace(self, **overrides) -> Settings:

@@ -73,7 +73,9 @@ def run_record(s: Settings, shape: tuple[int, int], roi: bool, scale: float | No
     record.update(update=update, every=every, max_displacement=t.max_displacement, min_quality=t.min_quality,
                   predict=t.predict, scale=scale, outlier_factor=s.match.outlier_factor,
                   outlier_floor=s.match.outlier_floor, median_threshold=s.match.median_threshold,
-                  median_eps=s.match.median_eps)
+                  median_eps=s.match.median_eps, research=t.research)
+    if t.research is not None:  # a file stored before the option existed resumes with research = None
+        record["max_search"] = t.max_search
     return record
 
 
@@ -178,7 +180,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
             frame = calibration.undistort(frame)
         return gaussian_prefilter(as_image(frame, what), m.prefilter)
 
-    timing = {"read": 0.0, "match": 0.0, "write": 0.0}
+    timing = {"read": 0.0, "match": 0.0, "write": 0.0, "researched": 0}
     previous = results.load(out) if (resume and results.exists(out)) else None
     if previous is not None and len(previous) == 0:
         previous = None  # killed before frame 0 was stored: start again
@@ -240,6 +242,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     keep = out is None  # with a results file, frames go to the file only: memory stays flat
 
     def build(complete: bool) -> Track:
+        timing["researched"] = tracker.researched
         if writer is not None:
             result = writer.track(complete)
             result.timing = dict(timing)

@@ -22,6 +22,7 @@ from ..images import brightness_map
 from ..matching import default_min_std
 from .fill import fill_lost, gradient_correction, grid_gradient, lattice
 from .point_matching import PointRequest, measure_points
+from .research import research
 
 __all__ = ["Tracker", "TrackerState"]
 
@@ -41,6 +42,7 @@ class TrackerState:
     u_prev2: np.ndarray | None
     base_gradient: np.ndarray | None = None  # (n, 2, 2) total gradient of the base frame (IC-GN runs)
     gradient_prev: np.ndarray | None = None  # (n, 2, 2) total gradient of the previous frame
+    status_prev: np.ndarray | None = None    # (n,) statuses of the previous frame (who may be widened)
 
 
 def base_quality(previous, base_index: int) -> float | None:
@@ -66,10 +68,12 @@ class Tracker:
         self.fraction_gradient = fraction_gradient
         self.active_u8 = None if active.all() else active.astype(np.uint8)
         self.state: TrackerState | None = None
+        self.researched = 0  # points measured again by the re-search of lost points, all frames
 
     # -- base images --------------------------------------------------------------------------
     def set_base(self, index: int, image: np.ndarray, u: np.ndarray, u_prev2: np.ndarray | None,
-                 base_quality: float | None = None, gradient: np.ndarray | None = None) -> None:
+                 base_quality: float | None = None, gradient: np.ndarray | None = None,
+                 status: np.ndarray | None = None) -> None:
         block = self.block
         position = self.points + u
         centres = lattice(position, block)
@@ -78,7 +82,7 @@ class Tracker:
                             frac=position - centres,
                             min_std=default_min_std(image) if min_std is None else float(min_std),
                             base_quality=base_quality, u_prev=u.copy(), u_prev2=u_prev2,
-                            base_gradient=gradient, gradient_prev=gradient)
+                            base_gradient=gradient, gradient_prev=gradient, status_prev=status)
 
     def first_frame(self, image: np.ndarray):
         """Frame 0: its own base; statuses from matching it against itself, u = 0 exactly."""
@@ -90,6 +94,7 @@ class Tracker:
         _, score, status = core.match_points(image, image, self.state.centres, None, self.active_u8, self.settings)
         status = np.where(np.isin(status, (int(Status.low_texture), int(Status.outside))), status,
                           np.uint8(Status.ok)).astype(np.uint8)
+        self.state.status_prev = status
         return zero, score, status, False, self.state.base_gradient
 
     def step(self, t: int, image: np.ndarray):
@@ -113,6 +118,10 @@ class Tracker:
             seed = self.seed_gradient()
         request = PointRequest(st.centres, search_centres, self.active_u8, seed)
         result = self.measure(st.base_image, image, request, s, self.refine)
+        if self.s.track.research is not None:
+            self.researched += research(self.measure, st.base_image, image, request, result, s, self.refine,
+                                        grid_shape=self.grid_shape, d_pred=d_pred, mode=self.s.track.research,
+                                        max_search=self.s.track.max_search, widen=is_valid(st.status_prev))
         d, score, status, grad_b, refined = result.d, result.score, result.status, result.gradient, result.refined
         if m.outliers is not None:
             replace_outliers_arrays(d, status, self.grid_shape, m.outliers, factor=m.outlier_factor,
@@ -132,10 +141,11 @@ class Tracker:
             st.base_quality = quality
         updated = self.decide(t, u, valid, quality)
         if updated:
-            self.set_base(t, image, u, st.u_prev, gradient=gradient)
+            self.set_base(t, image, u, st.u_prev, gradient=gradient, status=status)
         else:
             st.u_prev2, st.u_prev = st.u_prev, u
             st.gradient_prev = gradient
+            st.status_prev = status
         return u, score, status, updated, gradient
 
     def total_gradient(self, d: np.ndarray, grad_b: np.ndarray, refined: np.ndarray) -> np.ndarray:
@@ -170,7 +180,8 @@ class Tracker:
         if self.refine is not None and g is None:
             raise ValueError("the stored run has no IC-GN gradient to resume a refine='icgn' run from")
         self.set_base(base_index, base_image, u_b, u_prev2_at_base, base_quality(previous, base_index),
-                      gradient=None if self.refine is None else g[base_index].copy())
+                      gradient=None if self.refine is None else g[base_index].copy(),
+                      status=previous.status[T - 1].copy())
         st = self.state
         if T - 1 > base_index:
             st.u_prev = previous.u[T - 1].copy()
