@@ -202,3 +202,43 @@ def test_pointwise_strain_from_the_icgn_shape_function():
     assert abs(e.mean(e.exx) - 0.01) < 50e-6 and abs(e.mean(e.eyy) + 0.003) < 50e-6
     with pytest.raises(ValueError, match="refine"):
         optistrain.strain(optistrain.match(ref, cur, block=32, step=16, search=8), method="shape")
+
+
+def test_neighbour_support():
+    """A valid point among lost ones gets no strain; a region's straight edges and corners keep
+    theirs when the points beside them were not measurable (low_texture, outside)."""
+    from optistrain import Status
+
+    r = exact(synthetic.uniaxial(0.01), (320, 320))  # 19 x 19 grid
+    rows, cols = r.grid_shape
+    grid = np.arange(rows * cols).reshape(rows, cols)
+    lost = np.zeros((rows, cols), bool)
+    lost[2:12, 2:12] = True                      # a region the tracking lost ...
+    lost[5:8, 5:8] = False                       # ... holding a 3 x 3 cluster of valid points
+    lost[9, 9] = False                           # ... and one isolated valid point
+    r.valid[:] = ~lost.ravel()
+    r.u[grid[5, 5]] += (8.0, -6.0)               # a spurious match in the cluster (a search-window away)
+    cluster = grid[5:8, 5:8].ravel()
+    plain = optistrain.strain(Result(r.points, r.u, r.valid, r.grid_shape), support=0.0)
+    assert plain.valid[cluster].all() and plain.valid[grid[9, 9]] is np.False_  # 1 point: no plane
+    assert np.abs(plain.exx[cluster] - 0.01).max() > 0.05                      # 8 % off (measured 0.08)
+    e = optistrain.strain(Result(r.points, r.u, r.valid, r.grid_shape))
+    assert not e.valid[cluster].any()
+    away = np.zeros((rows, cols), bool)
+    away[14:, :] = True                          # far from the lost region: untouched
+    assert e.valid[away.ravel()].all()
+    np.testing.assert_allclose(e.exx[away.ravel()], 0.01, atol=1e-12)
+    # a measured rectangle on a background that was never measurable: its edges and corners keep strain
+    inside = np.zeros((rows, cols), bool)
+    inside[4:15, 6:13] = True
+    status = np.where(inside, np.uint8(Status.ok), np.uint8(Status.low_texture)).ravel()
+    field = optistrain.Field(points=r.points, u=exact(synthetic.uniaxial(0.01), (320, 320)).u,
+                             score=np.ones(rows * cols), status=status, grid_shape=r.grid_shape)
+    e = optistrain.strain(field)
+    assert np.array_equal(e.valid, inside.ravel())
+    np.testing.assert_allclose(e.exx[e.valid], 0.01, atol=1e-12)
+    # without statuses the background counts against the corners (9 of their 25 window points valid)
+    bare = optistrain.strain(Result(field.points, field.u, inside.ravel(), field.grid_shape))
+    assert not bare.valid[grid[4, 6]] and bare.valid[grid[9, 9]]
+    with pytest.raises(ValueError, match="support"):
+        optistrain.strain(field, support=1.5)

@@ -122,15 +122,15 @@ class TrackSettings:
                                 maximum=1.0)
     predict: str = option("velocity", "search-centre prediction: extrapolate the last increment, or the last "
                           "position only", "str", choices=("velocity", "previous"))
-    research: str | None = option("neighbours", "re-search of points lost in a frame (search_edge, low_score, "
-                                  "fit_failed, refine_failed) before they are given up: 'neighbours' centres a new "
-                                  "search on the displacement of their matched neighbours, then widens the window "
-                                  "x4 per round up to max_search; 'widen' only widens around the prediction; none: "
-                                  "lost points stay lost (the paper's method)", "str",
+    research: str | None = option("neighbours", "re-search of the points a frame lost (search_edge, low_score, "
+                                  "fit_failed, refine_failed, or a window outside the image) before they are given "
+                                  "up: 'neighbours' searches again around the displacement their valid neighbours "
+                                  "predict, then in windows x4 wider up to max_search (a widened match is kept only "
+                                  "where a neighbour agrees); 'widen' only widens around each point's prediction; "
+                                  "none: lost points stay lost (the paper's method)", "str",
                                   choices=("neighbours", "widen", None))
-    max_search: int = option(64, "research: largest search half-width of a re-search (bounded by the image); "
-                             "only points valid in the previous frame are widened", "int", unit="px", minimum=1,
-                             maximum=65536)
+    max_search: int = option(64, "largest search half-width of the re-search (bounded by the image); only points "
+                             "valid in the previous frame are widened", "int", unit="px", minimum=1, maximum=65536)
     scale: float | None = option(None, "millimetres per pixel (a known uniform scale, when there is no calibration)",
                                  "float", unit="mm/px", minimum=1e-12, auto="pixels")
 

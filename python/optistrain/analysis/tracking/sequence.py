@@ -153,7 +153,11 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     Notes
     -----
     Frame t is matched against a base image with each point's search window centred on its
-    predicted position (``predict``). The base-update policies (``update``) are those of
+    predicted position (``predict``). Points the search lost (``search_edge``, ``low_score``, ...)
+    are searched again before they are given up (``research``, default ``"neighbours"``: around
+    the displacement of their valid neighbours, then in wider windows up to ``max_search``; see
+    :mod:`optistrain.analysis.tracking.research`); ``Track.timing["researched"]`` counts the points
+    measured again (0 where nothing was lost). The base-update policies (``update``) are those of
     :mod:`optistrain.analysis.tracking.base_update`. With ``refine="icgn"`` each frame's CSM
     estimates (against the base, at the blocks' lattice positions there) seed an IC-GN refinement
     against the base image, before outlier replacement and smoothing; points whose refinement
