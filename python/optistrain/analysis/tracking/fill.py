@@ -21,7 +21,8 @@ def _window_sums(values: np.ndarray, radius: int) -> np.ndarray:
     return ndimage.uniform_filter(values, size=2 * radius + 1, mode="constant", cval=0.0) * (2 * radius + 1) ** 2
 
 
-def fill_lost(d: np.ndarray, valid: np.ndarray, grid_shape: tuple[int, int]) -> np.ndarray:
+def fill_lost(d: np.ndarray, valid: np.ndarray, grid_shape: tuple[int, int],
+              max_radius: int | None = None) -> np.ndarray:
     """Estimate the displacement of invalid grid points from their valid neighbours.
 
     Each invalid point gets the value at its own grid position of a plane (in grid coordinates)
@@ -37,6 +38,9 @@ def fill_lost(d: np.ndarray, valid: np.ndarray, grid_shape: tuple[int, int]) -> 
     valid : (n,) bool
         Points whose value is measured.
     grid_shape : (rows, cols)
+    max_radius : int, optional
+        Largest window half-width (grid steps) to look in; points with no valid point that close
+        keep their value (None: no limit, every invalid point is filled when any point is valid).
     """
     rows, cols = grid_shape
     todo = ~valid.reshape(rows, cols)
@@ -70,7 +74,7 @@ def fill_lost(d: np.ndarray, valid: np.ndarray, grid_shape: tuple[int, int]) -> 
                 gy = np.where(plane, (cxx * cyd - cxy * cxd) / safe, 0.0)
                 dg[..., c][sel] = md + gx * (x0 - mx) + gy * (y0 - my)
             todo &= ~sel
-        if radius > max(rows, cols):
+        if radius > max(rows, cols) or (max_radius is not None and radius >= max_radius):
             break
         radius *= 2
     return d

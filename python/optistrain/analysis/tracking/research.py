@@ -8,25 +8,31 @@ the current image (``outside`` for a block that is inside the base image). Those
 again, through the same per-point seam as the first pass (``Tracker.measure``, so the re-search is
 distributed like it), on the subset that was lost:
 
-1. ``research = "neighbours"``: the search is centred on the displacement their valid neighbours
-   predict (the local plane fit of :func:`~optistrain.analysis.tracking.fill.fill_lost`), at the
-   normal width; repeated while it finds new points (their neighbours' prediction then improves),
-   at most :data:`NEIGHBOUR_ROUNDS` times, and only for points whose centre moved since they were
-   last searched (the same window gives the same answer), that were valid in the previous frame or
-   have a valid neighbour now (a region lost for several frames, e.g. the background beside a
-   specimen, is not searched again as a whole every frame).
+1. ``research = "neighbours"``: the search is centred on the displacement the trusted points
+   around them predict (the local plane fit of :func:`~optistrain.analysis.tracking.fill.fill_lost`
+   within :data:`REACH` grid steps), at the normal width; repeated while it finds new points (their
+   neighbours' prediction then improves), at most :data:`NEIGHBOUR_ROUNDS` times, and only for
+   points whose centre moved since they were last searched (the same window gives the same
+   answer) that were valid in the previous frame or lie beside a trusted point now (a region lost
+   for several frames, e.g. the background beside a specimen, is not searched again as a whole
+   every frame).
 2. Then the window widens x4 per round (±4 → ±16 → ±64), up to ``max_search`` and bounded by the
    image, centred on the neighbours' prediction, for points valid in the previous frame: those
-   beside a valid point and, where none is, seeds every :data:`LATTICE` grid points, from which
-   the narrow rounds that follow each widening spread to the points between. ``"widen"`` widens
-   every lost point around its own prediction instead, without the neighbour rounds.
+   beside a trusted point and, in regions with none, seeds every :data:`LATTICE` grid points, from
+   which the narrow rounds that follow each widening spread to the points between.
+   ``"widen"`` widens every lost point around its own prediction instead, without neighbour rounds.
+
+Predictions come from *trusted* points only: valid points that a valid 8-neighbour agrees with
+(displacements within ±``search`` of each other), and the points a widened window found (their
+confirmation follows). A valid point alone among lost ones may be a spurious peak that passed
+``min_score`` by chance, which the outlier test cannot judge without neighbours; it would steer
+the searches of the points around it away from their match.
 
 A point takes the new result only where it is ``ok``. A wide window is more likely to hold a
 spurious peak above ``min_score`` (a block whose material has left the image, a smooth background
-block), so a point found by a widened search is kept only when a valid 8-neighbour agrees with it
-(displacements within ±``search`` of each other, i.e. inside each other's narrow window); else it
-goes back to its first-pass result. The outlier test, smoothing and filling of the tracker follow as
-for any other point.
+block), so a point found by a widened search is kept only when a valid 8-neighbour agrees with it;
+else it goes back to its first-pass result. The outlier test, smoothing and filling of the tracker
+follow as for any other point.
 
 Nothing is re-searched where nothing was lost, so the narrow search is not paid twice. Everything
 depends on the current frame's measurements and the tracker's state (the previous frame's statuses
@@ -46,8 +52,8 @@ from ...native import struct_with
 from .fill import fill_lost
 from .point_matching import PointRequest, PointResult
 
-__all__ = ["LATTICE", "NEIGHBOUR_ROUNDS", "RESEARCH_CODES", "beside_valid", "lattice_points", "neighbour_centres",
-           "research", "widths"]
+__all__ = ["LATTICE", "NEIGHBOUR_ROUNDS", "REACH", "RESEARCH_CODES", "agreeing_neighbour", "beside", "lattice_points",
+           "neighbour_centres", "research", "trusted", "widths"]
 
 # Statuses of a point the search may have missed (low_texture is a property of the base block, and
 # `outside` is only re-searched for blocks inside the base image: see `_Research.lost`).
@@ -62,6 +68,15 @@ NEIGHBOUR_ROUNDS = 4
 # the narrow rounds after a widening spread from them to the points between.
 LATTICE = 4
 
+# Farthest (grid steps) the neighbours' prediction reaches: beyond, a point keeps its own prediction
+# (an extrapolation that far is a guess, and the widening seeds cover it).
+REACH = 8
+
+# Below this many candidate positions (points x window area) a re-search runs on one thread: a
+# parallel region costs more than such a call's work (measured on 2 loaded cores: 30 points at ±4
+# take 0.3 ms of CPU on one thread, 6.4 ms on two). Results do not depend on the thread count.
+SERIAL_WORK = 100_000
+
 _NEIGHBOURS = np.ones((3, 3), np.int32)
 
 
@@ -75,9 +90,9 @@ def widths(search: int, max_search: int) -> list[int]:
     return out
 
 
-def beside_valid(status: np.ndarray, grid_shape) -> np.ndarray:
-    """(n,) bool: points with a valid point among their 8 grid neighbours."""
-    v = is_valid(status).reshape(grid_shape).astype(np.int32)
+def beside(mask: np.ndarray, grid_shape) -> np.ndarray:
+    """(n,) bool: points with a point of `mask` among their 8 grid neighbours."""
+    v = mask.reshape(grid_shape).astype(np.int32)
     around = ndimage.correlate(v, _NEIGHBOURS, mode="constant", cval=0) - v
     return (around > 0).ravel()
 
@@ -89,22 +104,12 @@ def lattice_points(grid_shape) -> np.ndarray:
     return on.ravel()
 
 
-def neighbour_centres(d: np.ndarray, status: np.ndarray, d_pred: np.ndarray, grid_shape) -> np.ndarray:
-    """(n, 2) int32 search centres (px, displacement since the base) predicted for every point from
-    the valid points around it (a local plane fit, as the tracker fills lost points); the point's
-    own prediction `d_pred` where no point is valid."""
-    valid = is_valid(status)
-    guess = np.where(valid[:, None], d, d_pred)
-    fill_lost(guess, valid, grid_shape)
-    return np.ascontiguousarray(np.rint(guess), dtype=np.int32)
-
-
-def agreeing_neighbour(d: np.ndarray, status: np.ndarray, grid_shape, tolerance: float) -> np.ndarray:
-    """(n,) bool: points with a valid 8-neighbour whose displacement differs from theirs by at most
-    `tolerance` px in each component."""
+def agreeing_neighbour(d: np.ndarray, valid: np.ndarray, grid_shape, tolerance: float) -> np.ndarray:
+    """(n,) bool: points with a `valid` 8-neighbour whose displacement differs from theirs by at
+    most `tolerance` px in each component."""
     rows, cols = grid_shape
     dg = d.reshape(rows, cols, 2)
-    vg = is_valid(status).reshape(rows, cols)
+    vg = valid.reshape(rows, cols)
     out = np.zeros((rows, cols), bool)
     for di in (-1, 0, 1):
         for dj in (-1, 0, 1):
@@ -118,6 +123,23 @@ def agreeing_neighbour(d: np.ndarray, status: np.ndarray, grid_shape, tolerance:
             close = np.all(np.abs(here - there) <= tolerance, axis=-1) & vg[r0 + di:r1 + di, c0 + dj:c1 + dj]
             out[r0:r1, c0:c1] |= close
     return out.ravel()
+
+
+def trusted(d: np.ndarray, status: np.ndarray, grid_shape, tolerance: float) -> np.ndarray:
+    """(n,) bool: valid points with a valid 8-neighbour that agrees with them within `tolerance` px.
+    A valid point alone among lost ones may be a spurious peak (it passed ``min_score`` by chance,
+    and the outlier test has no neighbours to compare it with): it predicts nothing for others."""
+    valid = is_valid(status)
+    return valid & agreeing_neighbour(d, valid, grid_shape, tolerance)
+
+
+def neighbour_centres(d: np.ndarray, sources: np.ndarray, d_pred: np.ndarray, grid_shape) -> np.ndarray:
+    """(n, 2) int32 search centres (px, displacement since the base) predicted for every point from
+    the `sources` points around it (a local plane fit, as the tracker fills lost points); the
+    point's own prediction `d_pred` where no source is within :data:`REACH` grid steps."""
+    guess = np.where(sources[:, None], d, d_pred)
+    fill_lost(guess, sources, grid_shape, max_radius=REACH)
+    return np.ascontiguousarray(np.rint(guess), dtype=np.int32)
 
 
 class _Research:
@@ -143,8 +165,15 @@ class _Research:
         window_outside = (st == int(Status.outside))  # the window, not the block, left the image
         return (np.isin(st, RESEARCH_CODES) | window_outside) & self.may_be_lost
 
-    def centres(self) -> np.ndarray:
-        return neighbour_centres(self.result.d, self.result.status, self.d_pred, self.grid_shape)
+    def trusted(self) -> np.ndarray:
+        """Valid points that may predict others: those a neighbour agrees with, and the seeds found
+        by a widened window (confirmed or given back at the end)."""
+        res = self.result
+        return trusted(res.d, res.status, self.grid_shape, self.settings.search) | (
+            self.widened & (res.status == int(Status.ok)))
+
+    def centres(self, sources: np.ndarray) -> np.ndarray:
+        return neighbour_centres(self.result.d, sources, self.d_pred, self.grid_shape)
 
     def remeasure(self, todo: np.ndarray, centres: np.ndarray, search: int) -> None:
         """Measure the points of `todo` again around `centres` with ±`search`; keep the new result
@@ -153,8 +182,12 @@ class _Research:
         req, res = self.request, self.result
         seed = None if req.seed_gradient is None else req.seed_gradient[idx]
         sub = PointRequest(np.ascontiguousarray(req.centres[idx]), np.ascontiguousarray(centres[idx]), None, seed)
-        again = self.measure(self.base_image, self.image, sub, struct_with(self.settings, search=int(search)),
-                             self.refine)
+        serial = idx.size * (2 * search + 1) ** 2 < SERIAL_WORK
+        settings = struct_with(self.settings, search=int(search), **({"threads": 1} if serial else {}))
+        refine = self.refine
+        if serial and refine is not None:
+            refine = struct_with(refine, threads=1)
+        again = self.measure(self.base_image, self.image, sub, settings, refine)
         found = again.status == int(Status.ok)
         take = idx[found]
         res.d[take], res.score[take], res.status[take] = again.d[found], again.score[found], again.status[found]
@@ -167,9 +200,9 @@ class _Research:
 
     def neighbour_rounds(self) -> None:
         for _ in range(NEIGHBOUR_ROUNDS):
-            centres = self.centres()
-            todo = (self.lost() & (self.widen | beside_valid(self.result.status, self.grid_shape))
-                    & np.any(centres != self.last, axis=1))
+            sources = self.trusted()
+            centres = self.centres(sources)
+            todo = self.lost() & (self.widen | beside(sources, self.grid_shape)) & np.any(centres != self.last, axis=1)
             if not todo.any():
                 return
             self.remeasure(todo, centres, self.settings.search)
@@ -192,10 +225,11 @@ class _Research:
             self.neighbour_rounds()
             seeds = lattice_points(self.grid_shape)
             for w in widths(search, max_search):
-                todo = self.lost() & self.widen & (seeds | beside_valid(self.result.status, self.grid_shape))
+                sources = self.trusted()
+                todo = self.lost() & self.widen & (seeds | beside(sources, self.grid_shape))
                 if not todo.any():
                     break
-                self.remeasure(todo, self.centres(), w)
+                self.remeasure(todo, self.centres(sources), w)
                 self.neighbour_rounds()
         self.unconfirmed_back()
         return self.count
@@ -206,7 +240,7 @@ class _Research:
         res = self.result
         if not self.widened.any():
             return
-        alone = self.widened & ~agreeing_neighbour(res.d, res.status, self.grid_shape, self.settings.search)
+        alone = self.widened & ~agreeing_neighbour(res.d, is_valid(res.status), self.grid_shape, self.settings.search)
         if not alone.any():
             return
         d, score, status, gradient, refined = self.first
