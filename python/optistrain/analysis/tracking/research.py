@@ -64,7 +64,7 @@ RESEARCH_CODES = (int(Status.search_edge), int(Status.low_score), int(Status.fit
 # previous one to change anything).
 NEIGHBOUR_ROUNDS = 4
 
-# Spacing (grid steps) of the lost points widened as seeds where none of their neighbours is valid:
+# Spacing (grid steps) of the lost points widened as seeds where no neighbour is trusted:
 # the narrow rounds after a widening spread from them to the points between.
 LATTICE = 4
 
