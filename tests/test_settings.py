@@ -65,7 +65,8 @@ def test_every_struct_field_is_filled_from_the_model():
 def test_presets_differ_exactly_where_the_paper_has_no_such_step():
     d, p = Settings.default().to_dict(), Settings.paper().to_dict()
     differ = {k for k in d if d[k] != p[k]}
-    assert differ == {"normalize", "min_score", "min_std", "shift_iterations", "outlier_floor", "update", "predict"}
+    assert differ == {"normalize", "min_score", "min_std", "shift_iterations", "outlier_floor", "update", "predict",
+                      "research", "strain_support"}
     assert p["refine"] is None and p["prefilter"] == 0 and p["strategy"] == "full" and p["k"] == 0.2
     assert p["subpixel"] == "gaussian" and p["fit_window"] == 3 and p["outliers"] == "rms"
 

@@ -67,7 +67,9 @@ def run_record(s: Settings, shape: tuple[int, int], roi: bool, scale: float | No
     record.update(update=update, every=every, max_displacement=t.max_displacement, min_quality=t.min_quality,
                   predict=t.predict, scale=scale, outlier_factor=s.match.outlier_factor,
                   outlier_floor=s.match.outlier_floor, median_threshold=s.match.median_threshold,
-                  median_eps=s.match.median_eps)
+                  median_eps=s.match.median_eps, research=t.research)
+    if t.research is not None:  # a file stored before the option existed resumes with research = None
+        record["max_search"] = t.max_search
     return record
 
 
@@ -145,7 +147,11 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     Notes
     -----
     Frame t is matched against a base image with each point's search window centred on its
-    predicted position (``predict``). The base-update policies (``update``) are those of
+    predicted position (``predict``). Points the search lost (``search_edge``, ``low_score``, ...)
+    are searched again before they are given up (``research``, default ``"neighbours"``: around
+    the displacement of their valid neighbours, then in wider windows up to ``max_search``; see
+    :mod:`optistrain.analysis.tracking.research`); ``Track.timing["researched"]`` counts the points
+    measured again (0 where nothing was lost). The base-update policies (``update``) are those of
     :mod:`optistrain.analysis.tracking.base_update`. With ``refine="icgn"`` each frame's CSM
     estimates (against the base, at the blocks' lattice positions there) seed an IC-GN refinement
     against the base image, before outlier replacement and smoothing; points whose refinement
@@ -172,7 +178,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
             frame = calibration.undistort(frame)
         return gaussian_prefilter(as_image(frame, what), m.prefilter)
 
-    timing = {"read": 0.0, "match": 0.0, "write": 0.0}
+    timing = {"read": 0.0, "match": 0.0, "write": 0.0, "researched": 0}
     previous = results.load(out) if (resume and results.exists(out)) else None
     if previous is not None and len(previous) == 0:
         previous = None  # killed before frame 0 was stored: start again
@@ -234,6 +240,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     keep = out is None  # with a results file, frames go to the file only: memory stays flat
 
     def build(complete: bool) -> Track:
+        timing["researched"] = tracker.researched
         if writer is not None:
             result = writer.track(complete)
             result.timing = dict(timing)
