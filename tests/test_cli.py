@@ -142,7 +142,7 @@ def test_user_errors_are_one_line(frames, tmp_path, capsys):
         (("run", "--images", frames, "--gauge", "name=E1 type=extensometer a=1"), "two numbers"),
         (("run",), "give a configuration file"),
         (("report", tmp_path / "none.h5"), "no such results file"),
-        (("report", garbage), "cannot read"),
+        (("report", garbage), "garbage.h5: not a readable HDF5 file"),
         (("export", tmp_path / "none.h5", "--format", "csv"), "no such results file"),
         (("calibrate", tmp_path / "none.png"), "no such image file"),
         (("calibrate", frames / "f_0.png", frames / "f_1.png", frames / "f_2.png"), "chessboard was found in 0"),

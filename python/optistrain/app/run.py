@@ -11,19 +11,21 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import h5py
 import numpy as np
 
 from ..analysis.calibration import Calibration
 from ..analysis.gauges import Gauges, extensometer, strain_gauge
 from ..analysis.strain import strain
 from ..analysis.tracking.sequence import track
-from ..io.frames import read_frames
+from ..io.frames import Video, read_frames
 from ..io.grey import ImageReadError, read_image
-from ..io.results_file import load, write_derived
+from ..io.hdf5 import ResultsFileError
+from ..io.results_file import load, read_attr, write_derived
+from ..settings import OPTION
 from .run_config import RUN_CONFIG_ATTR, ConfigError, resolve, settings_of, stored_config
 
-__all__ = ["RunData", "gauge_set", "load_calibration", "load_run", "read_gauges", "read_load", "roi_mask", "run"]
+__all__ = ["RunData", "gauge_set", "load_calibration", "load_run", "parse_load", "read_gauges", "read_load",
+           "roi_mask", "run", "stored_frames"]
 
 
 def roi_mask(roi, shape: tuple[int, int]) -> np.ndarray | None:
@@ -58,8 +60,20 @@ def load_calibration(cfg: dict):
 
 
 def run(cfg: dict, *, resume: bool = False, overwrite: bool = False, progress: bool = True):
-    """Track the frames of a resolved configuration into its results file (``cfg["out"]``) and
-    store the configuration in it. Returns the :class:`~optistrain.Track` (pixels)."""
+    """Track the frames of a resolved configuration into its results file (``cfg["out"]``), which
+    carries the configuration from its creation on (root attribute ``run_config``), then store the
+    strain and gauge readings in it. Returns the :class:`~optistrain.Track` (pixels).
+
+    Everything that can be checked before the first frame is: the images, the calibration file,
+    the ROI, the load CSV, the output path (a folder, an existing file without `resume` or
+    `overwrite`, `resume` with `overwrite`), and on resume the stored configuration.
+    """
+    if resume and overwrite:
+        raise ConfigError("--resume and --overwrite exclude each other: --resume continues the run stored in the "
+                          "results file, --overwrite replaces it; give one")
+    out = Path(cfg["out"])
+    if out.is_dir():
+        raise ConfigError(f"out: {out} is a folder; give the path of a results file (e.g. {out / 'results.h5'})")
     images = cfg["images"]
     if not any(c in os.path.basename(images) for c in "*?[") and not os.path.exists(images):
         raise ConfigError(f"images: no such folder or file: {images}")
@@ -70,11 +84,12 @@ def run(cfg: dict, *, resume: bool = False, overwrite: bool = False, progress: b
     calibration = load_calibration(cfg)
     first = next(iter(source.iter_from(0)))[3]
     roi = roi_mask(cfg["roi"], first.shape[:2])
-    out = Path(cfg["out"])
+    if cfg.get("load"):
+        parse_load(cfg["load"], cfg.get("fps") is not None or isinstance(source, Video))
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.exists() and not resume and not overwrite:
         raise ConfigError(f"out: {out} exists; use --resume to continue it or --overwrite to replace it")
-    if resume and out.exists():
+    if resume and out.exists() and _resumable_frames(out) > 0:
         stored = stored_config(out)
         if stored is not None:
             stored = resolve(stored)  # keys added since it was written take their defaults
@@ -83,13 +98,25 @@ def run(cfg: dict, *, resume: bool = False, overwrite: bool = False, progress: b
             raise ConfigError(f"cannot resume {out}: the configuration differs from the stored one in {', '.join(diff)}")
     settings = settings_of(cfg)
     result = track(source, settings, roi=roi, calibration=calibration, out=str(out), resume=resume,
-                   overwrite=overwrite and not resume, progress=progress)
-    with h5py.File(out, "r+") as h5:
-        h5.attrs[RUN_CONFIG_ATTR] = json.dumps(cfg, sort_keys=True)
+                   overwrite=overwrite, progress=progress,
+                   file_attrs={RUN_CONFIG_ATTR: json.dumps(cfg, sort_keys=True)})
     # Strain and gauge readings are stored beside the displacements (groups "strain", "gauges").
     data = load_run(out)
     write_derived(out, data.strain, data.gauges, data.gauge_valid)
     return result
+
+
+def _resumable_frames(out: Path) -> int:
+    try:
+        return stored_frames(out)
+    except ResultsFileError as exc:
+        raise ConfigError(f"cannot resume: {exc}; --overwrite replaces the file") from None
+
+
+def stored_frames(path) -> int:
+    """Complete frames in the results file at `path` (0 for a file left before its first frame)."""
+    value = read_attr(path, "frames")
+    return 0 if value is None else int(value)
 
 
 @dataclass
@@ -145,20 +172,41 @@ def read_gauges(cfg: dict, result) -> tuple[dict, dict]:
     return readings, valid
 
 
+def _config_of_bare_file(tr) -> dict:
+    """The configuration of a results file written by ``optistrain.track`` (no ``run_config``): the
+    settings it records that are options of the model, so a report shows the run's values."""
+    given = {"images": "?"}
+    for key, value in tr.settings.items():
+        if key in OPTION and OPTION[key].kind not in ("roi", "path", "gauges") and key != "update":
+            given[key] = value
+    update = tr.settings.get("update")
+    if update is not None:
+        given["update"] = update
+        if update == "every" and tr.settings.get("every") is not None:
+            given["every"] = tr.settings["every"]
+    try:
+        cfg = resolve(given)
+    except ConfigError:
+        cfg = resolve({"images": "?"})  # settings of another optistrain version: show the defaults
+    cfg["images"] = None
+    return cfg
+
+
 def load_run(path) -> RunData:
     """Read a results file with the configuration stored by :func:`run` (or a bare tracking
-    results file: then no gauges, px or the stored scale) and compute strain and gauges."""
+    results file: then no gauges, px or the stored scale) and compute strain and gauges.
+
+    Raises ConfigError for a file that holds no complete frame (a run stopped before its first
+    frame was stored), naming the file and how to continue it."""
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise ConfigError(f"no such results file: {path}")
-    try:
-        tr = load(path)
-    except (OSError, ValueError, KeyError) as exc:
-        raise ConfigError(f"cannot read {path} as an optistrain results file ({exc})") from exc
+    tr = load(path)
+    if len(tr) == 0:
+        raise ConfigError(f"{path} holds no complete frame (its run stopped before the first frame was stored): "
+                          f"continue it with 'optistrain run {path} --resume' or start again with --overwrite")
     stored = stored_config(path)
-    cfg = resolve(stored) if stored is not None else resolve({"images": tr.settings.get("source", "?")})
-    if stored is None:
-        cfg["images"] = None
+    cfg = resolve(stored) if stored is not None else _config_of_bare_file(tr)
     cal = None
     cal_dict = tr.settings.get("calibration")
     if cal_dict:
@@ -177,26 +225,53 @@ def load_run(path) -> RunData:
                    gauge_valid=valid, time=time)
 
 
-def read_load(path: str, frames: int, time: np.ndarray | None) -> np.ndarray:
-    """Force (N) at each frame from a CSV of time (s) or frame vs force: a header naming the first
-    column 'time...' or 'frame...' (default frame), interpolated linearly."""
+def parse_load(path: str, timed: bool = True) -> tuple[np.ndarray, bool]:
+    """The force table of a load CSV, checked: (rows, 2) sorted by its first column, and whether
+    that column is time (s; a header starting 'time') or frame (the default).
+
+    Parameters
+    ----------
+    path : str
+        CSV with two columns: time (s) or frame, then force (N); an optional header line.
+    timed : bool
+        Whether the frames have times (``fps`` set, or a video); a table by time needs them.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and what is wrong: missing, not numbers, fewer than two rows or two
+        columns, a NaN or infinite value, a repeated time or frame, or by time without frame times.
+    """
     if not os.path.isfile(path):
         raise ConfigError(f"load: no such file: {path}")
-    with open(path, encoding="utf-8") as fh:
-        first = fh.readline()
+    try:
+        with open(path, encoding="utf-8") as fh:
+            first = fh.readline()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"load: cannot read {path} as a text CSV ({exc})") from None
     has_header = any(c.isalpha() for c in first)
     try:
         data = np.loadtxt(path, delimiter=",", skiprows=1 if has_header else 0, ndmin=2)
-    except ValueError as exc:
-        raise ConfigError(f"load: {path} is not a CSV of numbers ({exc})") from exc
-    if data.shape[1] < 2 or len(data) < 2:
+    except (ValueError, UnicodeDecodeError) as exc:
+        detail = " ".join(str(exc).split())
+        raise ConfigError(f"load: {path} is not a CSV of numbers ({detail})") from None
+    if data.ndim != 2 or data.shape[1] < 2 or len(data) < 2:
         raise ConfigError(f"load: {path} needs two columns (time or frame, force) and at least two rows")
+    if not np.isfinite(data[:, :2]).all():
+        raise ConfigError(f"load: {path} holds a NaN or infinite value; every time/frame and force must be a number")
     by_time = has_header and first.strip().lower().startswith("time")
-    if by_time:
-        if time is None:
-            raise ConfigError("load: the load file is by time but the frames have no time (set fps)")
-        x = time
-    else:
-        x = np.arange(frames, dtype=np.float64)
-    order = np.argsort(data[:, 0])
-    return np.interp(x, data[order, 0], data[order, 1])
+    if by_time and not timed:
+        raise ConfigError(f"load: {path} is by time but the frames have no time (set fps)")
+    order = np.argsort(data[:, 0], kind="stable")
+    table = data[order, :2]
+    if np.any(np.diff(table[:, 0]) == 0):
+        raise ConfigError(f"load: {path} gives the same {'time' if by_time else 'frame'} twice")
+    return table, by_time
+
+
+def read_load(path: str, frames: int, time: np.ndarray | None) -> np.ndarray:
+    """Force (N) at each frame from a CSV of time (s) or frame vs force (:func:`parse_load`),
+    interpolated linearly."""
+    table, by_time = parse_load(path, time is not None)
+    x = time if by_time else np.arange(frames, dtype=np.float64)
+    return np.interp(x, table[:, 0], table[:, 1])

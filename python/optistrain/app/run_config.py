@@ -16,8 +16,7 @@ import os
 import sys
 from pathlib import Path
 
-import h5py
-
+from ..io.hdf5 import open_file
 from ..settings import OPTION, Option, Settings, SettingsError, unknown_key
 
 if sys.version_info >= (3, 11):
@@ -163,9 +162,15 @@ def read_config(path) -> dict:
 
 def stored_config(path) -> dict | None:
     """The resolved configuration stored in a results file, or None."""
-    with h5py.File(os.fspath(path), "r") as h5:
+    with open_file(path, "r") as h5:
         text = h5.attrs.get(RUN_CONFIG_ATTR)
-    return None if text is None else json.loads(text)
+    if text is None:
+        return None
+    try:
+        return json.loads(text)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{path}: its stored run configuration ({RUN_CONFIG_ATTR!r}) is not valid JSON: the file is "
+                          "damaged") from None
 
 
 def _toml_value(v) -> str:

@@ -2,12 +2,15 @@
 videos and in-memory sequences, read lazily so that memory stays bounded by a few frames.
 
 Every source yields 2-D grey-level frames, colour converted by the one rule of
-:mod:`optistrain.io.grey` (BT.601 luma); grey frames keep their dtype.
+:mod:`optistrain.io.grey` (BT.601 luma); grey frames keep their dtype. In-memory frames that are
+numpy masked arrays stay masked arrays (a colour pixel is masked where any channel is), so that
+tracking can leave the masked pixels out.
 """
 
 from __future__ import annotations
 
 import glob as _glob
+import hashlib
 import os
 import re
 from collections.abc import Iterable, Iterator
@@ -98,6 +101,12 @@ class FrameSource:
     def _check(index: int, name: str, frame) -> np.ndarray:
         if frame is None:
             raise FrameError(index, name, "could not be read")
+        if isinstance(frame, np.ma.MaskedArray):
+            mask = np.ma.getmaskarray(frame)
+            grey = FrameSource._check(index, name, np.ma.getdata(frame))
+            if mask.ndim == 3:
+                mask = mask.any(axis=2)
+            return np.ma.MaskedArray(grey, mask=mask) if mask.any() else grey
         try:
             frame = to_grey(frame)
         except ValueError as err:
@@ -267,11 +276,11 @@ class ArraySequence(FrameSource):
         return len(self.frames)
 
     def read(self, index: int) -> np.ndarray:
-        return self._check(index, f"frame {index}", np.asarray(self.frames[index]))
+        return self._check(index, f"frame {index}", np.asanyarray(self.frames[index]))
 
     def _items(self, start):
         for index in range(start, len(self.frames)):
-            yield f"frame {index}", float("nan"), np.asarray(self.frames[index])
+            yield f"frame {index}", float("nan"), np.asanyarray(self.frames[index])
 
 
 class IteratorSource(FrameSource):
@@ -291,7 +300,18 @@ class IteratorSource(FrameSource):
     def _items(self, start):
         for index, frame in enumerate(self.iterable):
             if index >= start:
-                yield f"frame {index}", float("nan"), np.asarray(frame)
+                yield f"frame {index}", float("nan"), np.asanyarray(frame)
+
+
+def frame_digest(frame: np.ndarray) -> str:
+    """SHA-256 (hex) of a frame's shape, dtype and values (and mask): recorded for frame 0 in a
+    results file, so that resuming on other frames is refused."""
+    data = np.ascontiguousarray(np.ma.getdata(frame))
+    h = hashlib.sha256(f"{data.shape}|{data.dtype.str}|".encode())
+    h.update(data.reshape(-1).view(np.uint8))
+    if isinstance(frame, np.ma.MaskedArray):
+        h.update(np.packbits(np.ma.getmaskarray(frame)).tobytes())
+    return h.hexdigest()
 
 
 def read_frames(source, pattern: str | None = None) -> FrameSource:

@@ -30,7 +30,8 @@ import numpy as np
 from ...data.field import Field
 from ...data.track_result import Track
 from ...io import results_file as results
-from ...io.frames import FrameError, read_frames
+from ...io.frames import FrameError, frame_digest, read_frames
+from ...io.hdf5 import ResultsFileError, ResultsWriteError
 from ...native import match_struct
 from ...settings import SEARCH_TRACK, Settings, check_section_keys
 from ...settings.docs import options_section
@@ -92,7 +93,7 @@ def _calibration_scale(calibration, shape, source) -> float:
 
 def track(frames, settings: Settings | None = None, *, roi=None, calibration=None, out=None, resume: bool = False,
           overwrite: bool = False, progress: bool = True, callback: Callable | None = None, pattern: str | None = None,
-          **options) -> Track:
+          file_attrs: dict | None = None, **options) -> Track:
     """Follow the points of a block grid on frame 0 through a sequence (Lagrangian tracking).
 
     Parameters
@@ -116,7 +117,9 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         An existing file is never replaced unless ``overwrite=True`` (FileExistsError otherwise).
     resume : bool
         With `out`: continue the run stored there (same frames and settings) from its last complete
-        frame; the result is identical to an uninterrupted run. A missing file starts a new run.
+        frame; the result is identical to an uninterrupted run. A missing file, or one left before
+        its first frame was stored, starts a new run. Frame 0 must be the stored run's (its SHA-256
+        is recorded in the file): other frames raise ValueError.
     overwrite : bool
         Replace an existing `out` file.
     progress : bool
@@ -127,6 +130,9 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         (the result then has ``complete=False``).
     pattern : str, optional
         Glob pattern when `frames` is a folder.
+    file_attrs : dict of str, optional
+        Further root attributes of the results file, written when it is created (and on resume),
+        e.g. the run configuration of ``optistrain run``: a killed run's file carries them too.
     **options
         Any option of the ``match``, ``refine`` and ``track`` sections of the settings model, and
         ``threads`` (listed under Other Parameters). ``search`` is the half-width around each
@@ -147,6 +153,10 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         exception's ``track`` attribute.
     FileExistsError
         If `out` exists and neither ``resume`` nor ``overwrite`` is set.
+    optistrain.io.hdf5.ResultsWriteError
+        (an OSError) Writing `out` failed (disk full, I/O error): the run stops at once; the frames
+        stored before stay in the file and resume; the partial :class:`Track` is the exception's
+        ``track`` attribute (None if the file cannot be read back).
 
     Notes
     -----
@@ -167,7 +177,8 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     if resume and out is None:
         raise ValueError("resume=True needs out= (the results file to continue)")
     if resume and overwrite:
-        raise ValueError("resume and overwrite exclude each other")
+        raise ValueError("resume and overwrite exclude each other: resume continues the stored run, overwrite "
+                         "replaces it")
     if out is not None and not resume and not overwrite and results.exists(out):
         raise FileExistsError(f"{out} exists; pass overwrite=True to replace it or resume=True to continue it")
     source = read_frames(frames, pattern)
@@ -179,9 +190,10 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         return gaussian_prefilter(as_image(frame, what), m.prefilter)
 
     timing = {"read": 0.0, "match": 0.0, "write": 0.0}
-    previous = results.load(out) if (resume and results.exists(out)) else None
+    previous = _stored_run(out) if (resume and results.exists(out)) else None
     if previous is not None and len(previous) == 0:
-        previous = None  # killed before frame 0 was stored: start again
+        previous = None  # killed before frame 0 was stored: start again, in its place
+        overwrite = True
     scale = s.track.scale
     if calibration is not None and scale is None and getattr(calibration, "units", "px") == "mm":
         scale = _calibration_scale(calibration, previous.image_shape if previous is not None else None, source)
@@ -193,6 +205,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         if first is None:
             raise ValueError("the sequence has no frames")
         _, name0, stamp0, frame0 = first
+        digest0 = frame_digest(frame0)
         image0 = prepare(frame0, f"frame 0 ({name0})")
         shape = image0.shape
     else:
@@ -204,19 +217,26 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         record["calibration"] = None if calibration is None else calibration.to_dict()
         results.check_resumable(previous, {k: v for k, v in record.items()}, source.description, length)
         base_index = results.resume_base(previous)
-        base_image = None
+        base_image = digest0 = None
         if source.seekable:
             base_image = source.read(base_index)
+            digest0 = frame_digest(source.read(0))
             iterator = source.iter_from(start)
         else:
             iterator = source.iter_from(0)
             for index, name, stamp, frame in iterator:
+                if index == 0:
+                    digest0 = frame_digest(frame)
                 if index == base_index:
                     base_image = frame
                 if index >= start - 1:
                     break
             if base_image is None:
                 raise FrameError(start, f"frame {start}", "the sequence ends before the stored run's last frame")
+        stored0 = results.read_attr(out, results.FRAME0_ATTR)
+        if stored0 is not None and stored0 != digest0:
+            raise ValueError(f"cannot resume {out}: frame 0 differs from the stored run's (SHA-256 {digest0[:12]}..., "
+                             f"stored {str(stored0)[:12]}...): these are not the frames the run was started on")
         base_image = prepare(base_image, f"frame {base_index} (base)")
         if base_image.shape != shape:
             raise FrameError(base_index, previous.names[base_index],
@@ -272,14 +292,24 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
 
     if out is not None:
         clock = time.perf_counter()
+        attrs = dict(file_attrs or {})
         if previous is None:
+            attrs[results.FRAME0_ATTR] = digest0
             writer = results.Writer.create(out, points=points, grid_shape=grid_shape, image_shape=shape,
                                            active=active, settings=record, scale=scale,
                                            source=source.description, version=__version__,
-                                           length=length, overwrite=overwrite, gradient=refining)
+                                           length=length, overwrite=overwrite, gradient=refining, attrs=attrs)
         else:
-            writer = results.Writer.reopen(out)
+            writer = results.Writer.reopen(out, attrs=attrs, length=length)
         timing["write"] += time.perf_counter() - clock
+
+    def stored_so_far():
+        """The frames in the file after a failed write (None if it cannot be read back)."""
+        writer.close()
+        try:
+            return results.load(out)
+        except (OSError, ValueError):
+            return None
 
     bar = None
     try:
@@ -333,11 +363,23 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         if writer is not None:
             writer.finish(complete)
         return build(complete)
+    except ResultsWriteError as err:
+        err.track = stored_so_far()
+        raise
     finally:
         if bar is not None:
             bar.close()
         if writer is not None:
             writer.close()
+
+
+def _stored_run(out) -> Track:
+    """The run stored at `out`, for resuming it (ValueError naming the file if it cannot be)."""
+    try:
+        return results.load(out)
+    except ResultsFileError as exc:
+        raise ResultsFileError(f"cannot resume: {exc}; pass overwrite=True (--overwrite) to replace the file") \
+            from None
 
 
 track.__doc__ += options_section(TRACK_SECTIONS, TRACK_EXTRA)
