@@ -17,11 +17,40 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import warnings
 from dataclasses import dataclass, field as dataclass_field
 
 import numpy as np
 
-__all__ = ["Calibration", "calibrate"]
+__all__ = ["CALIBRATION_KEYS", "Calibration", "CalibrationError", "CalibrationWarning", "calibrate"]
+
+
+class CalibrationError(ValueError):
+    """Calibration input that cannot give a trustworthy camera model, or a calibration file that
+    does not follow its schema (:data:`CALIBRATION_KEYS`); the message names what and why."""
+
+
+class CalibrationWarning(UserWarning):
+    """A calibration that was computed but is poorly determined or implausible (the message says
+    which value and what to do)."""
+
+
+# The schema of a calibration (JSON file, ``Calibration.to_dict``): key -> what it holds.
+CALIBRATION_KEYS = {
+    "camera_matrix": "null or 3x3 numbers [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], fx and fy > 0 (px)",
+    "dist_coeffs": "null or 4, 5, 8, 12 or 14 numbers (OpenCV: k1, k2, p1, p2[, k3, ...])",
+    "image_size": "null or two positive integers [width, height] (px)",
+    "rms": "a number >= 0: RMS reprojection error (px)",
+    "per_view_errors": "null or a list of numbers >= 0 (px)",
+    "homography": "null or 3x3 numbers, invertible: undistorted px -> specimen-plane mm",
+    "units": "'px' (no homography) or 'mm' (with one)",
+}
+_DIST_SIZES = (4, 5, 8, 12, 14)
+# Relative standard deviation of fx or fy (from the calibration's own covariance) above which the
+# views do not determine the focal length: refused; above _WARN_STD: a warning.
+_MAX_STD, _WARN_STD = 0.05, 0.01
+_SAME_VIEW_PX = 0.5  # views whose corners agree to this RMS (px) show the board in the same place
 
 
 def _cv2():
@@ -34,10 +63,16 @@ def _cv2():
 
 def _gray8(image, name="image") -> np.ndarray:
     img = np.asarray(image)
+    if img.dtype.kind not in "uif" and img.dtype != bool:
+        raise TypeError(f"{name} must be an array of numbers, got dtype {img.dtype}")
     if img.ndim == 3 and img.shape[2] in (3, 4):
         img = img[..., :3].mean(axis=2)
     if img.ndim != 2:
         raise ValueError(f"{name} must be a 2-D greyscale (or H x W x 3) image, got shape {img.shape}")
+    if min(img.shape) < 16:
+        raise ValueError(f"{name} must be at least 16 x 16 pixels to show a chessboard, got shape {img.shape}")
+    if img.dtype.kind == "f" and not np.isfinite(img).all():
+        raise ValueError(f"{name} contains NaN or infinite values")
     if img.dtype != np.uint8:
         lo, hi = float(np.min(img)), float(np.max(img))
         img = np.zeros(img.shape, np.uint8) if hi <= lo else np.rint(255 * (img - lo) / (hi - lo)).astype(np.uint8)
@@ -45,12 +80,19 @@ def _gray8(image, name="image") -> np.ndarray:
 
 
 def _board(board, square) -> tuple[tuple[int, int], float, np.ndarray]:
-    cols, rows = (int(v) for v in board)
-    if cols < 2 or rows < 2 or (cols, rows) != tuple(board):
-        raise ValueError(f"board must be (inner corners per row, per column), two integers >= 2, got {board!r}")
-    square = float(square)
-    if not square > 0:
-        raise ValueError(f"square must be the positive square size in mm, got {square!r}")
+    try:
+        cols, rows = (int(v) for v in board)
+        ok = (cols, rows) == tuple(board) and 2 <= cols <= 1000 and 2 <= rows <= 1000
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
+        raise ValueError(f"board must be (inner corners per row, per column), two integers 2..1000, got {board!r}")
+    try:
+        square = float(square)
+    except (TypeError, ValueError):
+        square = math.nan
+    if not (math.isfinite(square) and square > 0):
+        raise ValueError(f"square must be the square size in mm, a finite number > 0, got {square!r}")
     obj = np.zeros((rows * cols, 3), np.float32)
     obj[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * square
     return (cols, rows), square, obj
@@ -238,12 +280,62 @@ class Calibration:
                 "homography": arr(self.homography), "units": self.units}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Calibration":
-        arr = lambda a: None if a is None else np.asarray(a, dtype=np.float64)  # noqa: E731
-        return cls(camera_matrix=arr(d.get("camera_matrix")), dist_coeffs=arr(d.get("dist_coeffs")),
-                   image_size=None if d.get("image_size") is None else tuple(d["image_size"]),
-                   rms=float(d.get("rms", 0.0)), per_view_errors=arr(d.get("per_view_errors") or []),
-                   homography=arr(d.get("homography")))
+    def from_dict(cls, d: dict, where: str = "calibration") -> "Calibration":
+        """A calibration from its description (:meth:`to_dict`), validated against
+        :data:`CALIBRATION_KEYS`: CalibrationError (one line, naming `where` and the key) for an
+        unknown or missing key, a value of the wrong shape, or impossible intrinsics."""
+        if not isinstance(d, dict):
+            raise CalibrationError(f"{where} must be a JSON object with keys {', '.join(CALIBRATION_KEYS)}, got "
+                                   f"{type(d).__name__}")
+        unknown = [k for k in d if k not in CALIBRATION_KEYS]
+        if unknown:
+            raise CalibrationError(f"{where}: unknown key {unknown[0]!r}; a calibration has the keys "
+                                   f"{', '.join(CALIBRATION_KEYS)} (written by 'optistrain calibrate')")
+        if d.get("camera_matrix") is None and d.get("homography") is None:
+            raise CalibrationError(f"{where} holds neither a camera model (camera_matrix) nor a scale (homography)")
+
+        def matrix(key, shape):
+            value = d.get(key)
+            if value is None:
+                return None
+            try:
+                a = np.asarray(value, dtype=np.float64)
+            except (TypeError, ValueError):
+                a = None
+            if a is None or (shape is not None and a.shape != shape) or (shape is None and a.ndim != 1) \
+                    or not np.isfinite(a).all():
+                raise CalibrationError(f"{where}: {key} must be {CALIBRATION_KEYS[key]}, got {value!r}"[:300])
+            return a
+
+        K, H = matrix("camera_matrix", (3, 3)), matrix("homography", (3, 3))
+        dist, errors = matrix("dist_coeffs", None), matrix("per_view_errors", None)
+        if K is not None and not (K[0, 0] > 0 and K[1, 1] > 0 and K[1, 0] == 0 and np.array_equal(K[2], [0, 0, 1])):
+            raise CalibrationError(f"{where}: camera_matrix must be {CALIBRATION_KEYS['camera_matrix']}, got "
+                                   f"{K.tolist()}")
+        if dist is not None and (K is None or dist.size not in _DIST_SIZES):
+            raise CalibrationError(f"{where}: dist_coeffs must be {CALIBRATION_KEYS['dist_coeffs']} and needs a "
+                                   f"camera_matrix, got {dist.tolist()}")
+        if K is not None and dist is None:
+            dist = np.zeros(5)
+        if H is not None and not abs(np.linalg.det(H)) > 0:
+            raise CalibrationError(f"{where}: homography must be {CALIBRATION_KEYS['homography']} (its determinant "
+                                   "is 0)")
+        if errors is not None and (errors < 0).any():
+            raise CalibrationError(f"{where}: per_view_errors must be {CALIBRATION_KEYS['per_view_errors']}")
+        size = d.get("image_size")
+        if size is not None:
+            if not (isinstance(size, (list, tuple)) and len(size) == 2
+                    and all(isinstance(v, int) and not isinstance(v, bool) and 0 < v < 2**31 for v in size)):
+                raise CalibrationError(f"{where}: image_size must be {CALIBRATION_KEYS['image_size']}, got {size!r}")
+            size = (int(size[0]), int(size[1]))
+        rms = d.get("rms", 0.0)
+        if isinstance(rms, bool) or not isinstance(rms, (int, float)) or not (math.isfinite(rms) and rms >= 0):
+            raise CalibrationError(f"{where}: rms must be {CALIBRATION_KEYS['rms']}, got {rms!r}")
+        units = d.get("units", "px" if H is None else "mm")
+        if units != ("px" if H is None else "mm"):
+            raise CalibrationError(f"{where}: units must be {CALIBRATION_KEYS['units']}, got {units!r}")
+        return cls(camera_matrix=K, dist_coeffs=dist, image_size=size, rms=float(rms),
+                   per_view_errors=np.zeros(0) if errors is None else errors, homography=H)
 
     def save(self, path) -> None:
         """Write the calibration as JSON."""
@@ -252,8 +344,18 @@ class Calibration:
 
     @classmethod
     def load(cls, path) -> "Calibration":
-        with open(path, encoding="utf-8") as fh:
-            return cls.from_dict(json.load(fh))
+        """Read a calibration JSON file (:meth:`save`), validated against :data:`CALIBRATION_KEYS`.
+
+        Raises FileNotFoundError, or CalibrationError naming the file for a file that is not JSON
+        or does not follow the schema."""
+        try:
+            with open(path, encoding="utf-8") as fh:
+                d = json.load(fh)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"no calibration file at {path}") from None
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise CalibrationError(f"{path} is not a JSON calibration file ({exc})") from None
+        return cls.from_dict(d, str(path))
 
 
 def calibrate(images, board=(9, 6), square: float = 5.0, *, min_views: int = 3, flags: int = 0) -> Calibration:
@@ -281,16 +383,24 @@ def calibrate(images, board=(9, 6), square: float = 5.0, *, min_views: int = 3, 
     Raises
     ------
     ValueError
-        Images of different sizes, or fewer than `min_views` views with the board found (the message
-        lists the views where it was not).
+        Images of different sizes or not images; CalibrationError (a ValueError) for fewer than
+        `min_views` views with the board found (the message lists the views where it was not), fewer
+        distinct views (a view repeated is left out with a :class:`CalibrationWarning`), too few
+        corners for the unknowns, or views that do not determine the focal length (its standard
+        deviation above 5 % of it; above 1 % is a warning, as is an implausible focal length).
     """
     cv2 = _cv2()
     (cols, rows), square, obj = _board(board, square)
-    images = list(images)
+    if isinstance(images, np.ndarray) and images.ndim == 2:
+        raise TypeError("images must be a sequence of views (a list of 2-D arrays), got one 2-D array")
+    try:
+        images = list(images)
+    except TypeError:
+        raise TypeError(f"images must be a sequence of 2-D arrays, got {type(images).__name__}") from None
     if not images:
         raise ValueError("calibrate needs at least one image")
     size = None
-    objpoints, imgpoints, missing = [], [], []
+    objpoints, imgpoints, found, missing = [], [], [], []
     for k, image in enumerate(images):
         img = _gray8(image, f"images[{k}]")
         if size is None:
@@ -303,13 +413,76 @@ def calibrate(images, board=(9, 6), square: float = 5.0, *, min_views: int = 3, 
             continue
         objpoints.append(obj)
         imgpoints.append(corners.astype(np.float32).reshape(-1, 1, 2))
-    if len(imgpoints) < max(3, int(min_views)):
-        raise ValueError(f"a {cols}x{rows} chessboard was found in {len(imgpoints)} of {len(images)} views "
-                         f"(not in views {missing}); at least {max(3, int(min_views))} are needed")
-    rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(objpoints, imgpoints, size, None, None, flags=flags)
+        found.append(k)
+    needed = max(3, int(min_views))
+    if len(imgpoints) < needed:
+        raise CalibrationError(f"a {cols}x{rows} chessboard was found in {len(imgpoints)} of {len(images)} views "
+                               f"(not in views {missing}); at least {needed} are needed")
+    objpoints, imgpoints, found = _distinct_views(objpoints, imgpoints, found, needed)
+    _check_constraints(cols * rows, len(imgpoints))
+    try:
+        rms, K, dist, rvecs, tvecs, std, _, _ = cv2.calibrateCameraExtended(objpoints, imgpoints, size, None, None,
+                                                                            flags=flags)
+    except cv2.error as exc:
+        detail = " ".join(str(exc).split())[-200:]
+        raise CalibrationError(f"OpenCV could not calibrate from these {len(imgpoints)} views ({detail})") from None
+    _check_intrinsics(K, np.ravel(std), size)
     errors = []
     for o, p, r, t in zip(objpoints, imgpoints, rvecs, tvecs):
         proj, _ = cv2.projectPoints(o, r, t, K, dist)
         errors.append(float(np.sqrt(np.mean(np.sum((proj - p).reshape(-1, 2) ** 2, axis=1)))))
     return Calibration(camera_matrix=K, dist_coeffs=dist.ravel()[:5].copy() if dist.size >= 5 else dist.ravel(),
                        image_size=size, rms=float(rms), per_view_errors=np.array(errors))
+
+
+def _distinct_views(objpoints, imgpoints, found, needed: int):
+    """The views that show the board somewhere new: a view whose corners agree with an earlier
+    view's to _SAME_VIEW_PX (RMS) adds no information (it is the same pose) and is left out with a
+    CalibrationWarning; fewer than `needed` distinct views raise CalibrationError."""
+    keep, repeats = [], []
+    for k, corners in enumerate(imgpoints):
+        same = next((j for j in keep if float(np.sqrt(np.mean(np.sum((imgpoints[j] - corners) ** 2, axis=-1))))
+                     < _SAME_VIEW_PX), None)
+        if same is None:
+            keep.append(k)
+        else:
+            repeats.append(f"{found[k]} = {found[same]}")
+    if len(keep) < needed:
+        raise CalibrationError(f"only {len(keep)} of the {len(imgpoints)} views with the board show it in different "
+                               f"positions (repeated: {', '.join(repeats)}); at least {needed} distinct views are "
+                               "needed, with the board tilted in different directions")
+    if repeats:
+        warnings.warn(f"views {', '.join(repeats)} show the board where an earlier view does (corners within "
+                      f"{_SAME_VIEW_PX} px): left out of the calibration", CalibrationWarning, stacklevel=3)
+    return [objpoints[k] for k in keep], [imgpoints[k] for k in keep], [found[k] for k in keep]
+
+
+def _check_constraints(corners: int, views: int) -> None:
+    """Refuse a problem with fewer equations than unknowns: 2 per corner and view, against the 9
+    intrinsics (fx, fy, cx, cy, 5 distortion) and 6 pose parameters per view."""
+    equations, unknowns = 2 * corners * views, 9 + 6 * views
+    if equations < 2 * unknowns:
+        raise CalibrationError(f"too few corners: {corners} per view in {views} views give {equations} equations for "
+                               f"{unknowns} unknowns (at least twice as many are needed); use a board with more "
+                               "squares or more views")
+
+
+def _check_intrinsics(K: np.ndarray, std: np.ndarray, size: tuple[int, int]) -> None:
+    """Refuse a focal length the views do not determine (its standard deviation from the
+    calibration's covariance above _MAX_STD of it), warn above _WARN_STD or for an implausible
+    focal length (outside 0.1-50 image widths, or fx/fy far from 1)."""
+    fx, fy = float(K[0, 0]), float(K[1, 1])
+    sx, sy = (float(v) for v in std[:2]) if std.size >= 2 else (math.inf, math.inf)
+    rel = max(sx / fx, sy / fy) if fx > 0 and fy > 0 else math.inf
+    advice = "add views with the board tilted in different directions (about 20-40 degrees) and filling the image"
+    if not (math.isfinite(rel) and rel <= _MAX_STD):
+        raise CalibrationError(f"the views do not determine the focal length (fx = {fx:.1f} +- {sx:.1f} px, "
+                               f"fy = {fy:.1f} +- {sy:.1f} px): {advice}")
+    if rel > _WARN_STD:
+        warnings.warn(f"the focal length is poorly determined (fx = {fx:.1f} +- {sx:.1f} px, fy = {fy:.1f} +- "
+                      f"{sy:.1f} px): {advice}", CalibrationWarning, stacklevel=3)
+    width = max(size)
+    if not (0.1 * width <= min(fx, fy) and max(fx, fy) <= 50 * width) or not 0.8 <= fx / fy <= 1.25:
+        warnings.warn(f"implausible focal length fx = {fx:.1f}, fy = {fy:.1f} px for {size[0]} x {size[1]} px images "
+                      "(expected 0.1-50 image widths and fx close to fy): check the board size and the views",
+                      CalibrationWarning, stacklevel=3)
