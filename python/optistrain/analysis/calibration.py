@@ -50,6 +50,7 @@ _DIST_SIZES = (4, 5, 8, 12, 14)
 # Relative standard deviation of fx or fy (from the calibration's own covariance) above which the
 # views do not determine the focal length: refused; above _WARN_STD: a warning.
 _MAX_STD, _WARN_STD = 0.05, 0.01
+_MIN_TILT_DEG, _WARN_TILT_DEG = 2.0, 8.0  # spread of the board normals over the views
 _SAME_VIEW_PX = 0.5  # views whose corners agree to this RMS (px) show the board in the same place
 
 
@@ -426,6 +427,7 @@ def calibrate(images, board=(9, 6), square: float = 5.0, *, min_views: int = 3, 
     except cv2.error as exc:
         detail = " ".join(str(exc).split())[-200:]
         raise CalibrationError(f"OpenCV could not calibrate from these {len(imgpoints)} views ({detail})") from None
+    _check_tilts(rvecs)
     _check_intrinsics(K, np.ravel(std), size)
     errors = []
     for o, p, r, t in zip(objpoints, imgpoints, rvecs, tvecs):
@@ -465,6 +467,23 @@ def _check_constraints(corners: int, views: int) -> None:
         raise CalibrationError(f"too few corners: {corners} per view in {views} views give {equations} equations for "
                                f"{unknowns} unknowns (at least twice as many are needed); use a board with more "
                                "squares or more views")
+
+
+def _check_tilts(rvecs) -> None:
+    """Refuse views whose board planes are all (nearly) parallel: Zhang's method is then degenerate
+    (any focal length fits, and the covariance does not show it: 0.06 % for a true 900 px found as
+    428 px); warn when they are hardly tilted against each other."""
+    normals = np.array([_cv2().Rodrigues(np.asarray(r, dtype=np.float64))[0][:, 2] for r in rvecs])
+    mean = normals.mean(axis=0)
+    mean /= np.linalg.norm(mean)
+    spread = float(np.degrees(np.arccos(np.clip(normals @ mean, -1.0, 1.0))).max())
+    advice = "tilt the board in different directions between views (about 20-40 degrees)"
+    if spread < _MIN_TILT_DEG:
+        raise CalibrationError(f"the board lies in parallel planes in all views (normals within {spread:.2f} "
+                               f"degrees of each other): the focal length is not determined; {advice}")
+    if spread < _WARN_TILT_DEG:
+        warnings.warn(f"the board is hardly tilted between views (normals within {spread:.1f} degrees): the focal "
+                      f"length is poorly determined; {advice}", CalibrationWarning, stacklevel=3)
 
 
 def _check_intrinsics(K: np.ndarray, std: np.ndarray, size: tuple[int, int]) -> None:

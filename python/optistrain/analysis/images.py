@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .masks import filled
+
 ACCEPTED_DTYPES = (np.uint8, np.uint16, np.float32, np.float64)
 
 
@@ -14,7 +16,8 @@ def as_image(img, name: str = "image") -> np.ndarray:
     ----------
     img : array_like
         2-D grey-level image, dtype uint8, uint16, float32 or float64. float32 C-contiguous
-        input is returned as is (no copy).
+        input is returned as is (no copy). A masked array's masked pixels are set to the mean of
+        the others (:func:`optistrain.analysis.masks.filled`; the caller reads the mask first).
     name : str
         Name used in error messages.
 
@@ -27,6 +30,8 @@ def as_image(img, name: str = "image") -> np.ndarray:
     """
     if not isinstance(img, np.ndarray):
         raise TypeError(f"{name} must be a numpy array, got {type(img).__name__}")
+    if isinstance(img, np.ma.MaskedArray) and img.dtype in ACCEPTED_DTYPES and img.ndim == 2 and img.size:
+        img = filled(img, name)
     if img.dtype not in ACCEPTED_DTYPES:
         raise TypeError(f"{name} must have dtype uint8, uint16, float32 or float64, got {img.dtype}")
     if img.ndim != 2:

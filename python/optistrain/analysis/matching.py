@@ -13,6 +13,7 @@ from ..settings.docs import options_section
 from .filters import replace_outliers_arrays
 from .grid import block_grid, default_block, inside_roi
 from .images import as_pair, as_roi, brightness_map, prefilter as gaussian_prefilter
+from .masks import blocks_touching, mask_of, match_margin, prepare_mask, usable_pixels
 from .refinement import refine_icgn, refine_struct_for, warn_if_refinement_struggles
 
 __all__ = ["MATCH_SECTIONS", "default_min_std", "match", "match_settings", "similarity_map"]
@@ -83,7 +84,9 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
     Parameters
     ----------
     ref, cur : (H, W) ndarray
-        Reference and current images: uint8, uint16, float32 or float64, same shape.
+        Reference and current images: uint8, uint16, float32 or float64, same shape. Numpy masked
+        arrays are honoured (:mod:`optistrain.analysis.masks`): a point whose block contains a
+        masked pixel of `ref`, or of `cur` at its matched position, gets status ``outside``.
     settings : optistrain.Settings, optional
         All options at once, e.g. ``Settings.paper()`` (the paper's method exactly); default
         ``Settings.default()``. Options given by name below override it.
@@ -126,10 +129,12 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
     """
     s = match_settings(settings, options)
     m, threads = s.match, s.run.threads
+    masks = (mask_of(ref), mask_of(cur))
     ref, cur = as_pair(ref, cur)
     if calibration is not None:
         ref, cur = as_pair(calibration.undistort(ref), calibration.undistort(cur))
     ref, cur = gaussian_prefilter(ref, m.prefilter), gaussian_prefilter(cur, m.prefilter)
+    ref_mask, cur_mask = (prepare_mask(mask, calibration, m.prefilter) for mask in masks)
     block, step, search = resolved_geometry(ref.shape, s, SEARCH_PAIR)
     min_std = default_min_std(ref) if m.min_std is None else m.min_std
     refining = s.refine.refine is not None
@@ -137,10 +142,13 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
                       shift_iterations=0 if refining else None)  # IC-GN supersedes the image-shift refinement
     roi = as_roi(roi, ref.shape)
     if m.normalize:
-        cs.gain, cs.offset = brightness_map(ref, cur, roi)
+        cs.gain, cs.offset = brightness_map(ref, cur, usable_pixels(roi, ref_mask, cur_mask))
 
     centres, grid_shape = block_grid(ref.shape, block, step)
     active = inside_roi(centres, roi)
+    if ref_mask is not None:
+        active = ((np.ones(len(centres), np.uint8) if active is None else active)
+                  & ~blocks_touching(ref_mask, centres, block)).astype(np.uint8)
     if m.strategy == "full" and search_centres is None:
         x0, y0 = (int(round(v - (block - 1) / 2)) for v in centres[0])
         u, score, status = core.match_grid(ref, cur, x0, y0, step, *grid_shape, active, cs)
@@ -155,6 +163,10 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
             raise ValueError('search_centres is only used with strategy="full"')
         u, score, status, _ = core.match_propagate(ref, cur, centres, *grid_shape, active, cs,
                                                    propagation_struct(m))
+    if cur_mask is not None:  # the matched block in cur holds masked pixels: no measurement
+        hit = blocks_touching(cur_mask, centres + u, block, match_margin(m.fit_window))
+        status[hit & (status != int(core.Status.outside))] = \
+            int(core.Status.outside)
 
     extra = {}
     if refining:

@@ -38,6 +38,7 @@ from ...settings.docs import options_section
 from ...version import __version__
 from ..grid import block_grid, inside_roi
 from ..images import as_image, as_roi, prefilter as gaussian_prefilter
+from ..masks import filled, mask_of, prepare_mask
 from ..matching import resolved_geometry, settings_record
 from ..refinement import refine_struct_for
 from .base_update import policy_for
@@ -101,6 +102,9 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     frames : str, Path, sequence of arrays, iterator or FrameSource
         A folder of images, a glob, a multi-page TIFF, a video, or in-memory frames (see
         :func:`optistrain.read_frames`). Only the current frame and the base image are held in memory.
+        Frames that are numpy masked arrays are honoured (:mod:`optistrain.analysis.masks`): a
+        point whose block holds masked pixels (in its base image, or in a frame at its matched
+        position) is ``outside`` in that frame and follows its neighbours.
     settings : optistrain.Settings, optional
         All options at once (default ``Settings.default()``; ``Settings.paper()`` is the paper's
         method). Options given by name override it.
@@ -184,10 +188,13 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     source = read_frames(frames, pattern)
     length = source.length()
 
-    def prepare(frame, what: str) -> np.ndarray:
+    def prepare(frame, what: str) -> tuple[np.ndarray, np.ndarray | None]:
+        """The frame as the core matches it, and its masked pixels (None: none)."""
+        mask = mask_of(frame)
+        frame = filled(frame, what)
         if calibration is not None:
             frame = calibration.undistort(frame)
-        return gaussian_prefilter(as_image(frame, what), m.prefilter)
+        return gaussian_prefilter(as_image(frame, what), m.prefilter), prepare_mask(mask, calibration, m.prefilter)
 
     timing = {"read": 0.0, "match": 0.0, "write": 0.0}
     previous = _stored_run(out) if (resume and results.exists(out)) else None
@@ -206,7 +213,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
             raise ValueError("the sequence has no frames")
         _, name0, stamp0, frame0 = first
         digest0 = frame_digest(frame0)
-        image0 = prepare(frame0, f"frame 0 ({name0})")
+        image0, mask0 = prepare(frame0, f"frame 0 ({name0})")
         shape = image0.shape
     else:
         start = len(previous)
@@ -237,7 +244,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         if stored0 is not None and stored0 != digest0:
             raise ValueError(f"cannot resume {out}: frame 0 differs from the stored run's (SHA-256 {digest0[:12]}..., "
                              f"stored {str(stored0)[:12]}...): these are not the frames the run was started on")
-        base_image = prepare(base_image, f"frame {base_index} (base)")
+        base_image, base_mask = prepare(base_image, f"frame {base_index} (base)")
         if base_image.shape != shape:
             raise FrameError(base_index, previous.names[base_index],
                              f"shape {base_image.shape} differs from the stored run's {shape}")
@@ -318,14 +325,14 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         bar = tqdm(total=length, initial=start, unit="frame", disable=not progress, desc="track")
         if previous is None:
             clock = time.perf_counter()
-            u, score, status, upd, grad = tracker.first_frame(image0)
+            u, score, status, upd, grad = tracker.first_frame(image0, mask0)
             timing["match"] += time.perf_counter() - clock
             keep_going = emit(0, name0, stamp0, u, score, status, 0, upd, grad)
             bar.update(1)
             start = 1
         else:
             keep_going = True
-            tracker.restore(previous, base_index, base_image)
+            tracker.restore(previous, base_index, base_image, base_mask)
         complete = True
         t = start
         if keep_going:
@@ -345,11 +352,11 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
                     err = FrameError(index, name, f"shape {frame.shape} differs from the sequence's {tuple(shape)}")
                     err.track = build(False)
                     raise err
-                image = prepare(frame, f"frame {index} ({name})")
+                image, mask = prepare(frame, f"frame {index} ({name})")
                 timing["read"] += time.perf_counter() - clock
                 clock = time.perf_counter()
                 base_index = tracker.state.base_index
-                u, score, status, upd, grad = tracker.step(index, image)
+                u, score, status, upd, grad = tracker.step(index, image, mask)
                 timing["match"] += time.perf_counter() - clock
                 bar.update(1)
                 t = index + 1

@@ -19,6 +19,7 @@ from ...native import core
 from ...settings import Settings
 from ..filters import replace_outliers_arrays
 from ..images import brightness_map
+from ..masks import blocks_touching, match_margin, usable_pixels
 from ..matching import default_min_std
 from ..refinement import refine_icgn
 from .fill import fill_lost, gradient_correction, grid_gradient, lattice
@@ -41,6 +42,8 @@ class TrackerState:
     u_prev2: np.ndarray | None
     base_gradient: np.ndarray | None = None  # (n, 2, 2) total gradient of the base frame (IC-GN runs)
     gradient_prev: np.ndarray | None = None  # (n, 2, 2) total gradient of the previous frame
+    base_mask: np.ndarray | None = None      # (H, W) masked pixels of the base image (masked arrays)
+    base_active: np.ndarray | None = None    # (n,) uint8 points measured against this base (None: all)
 
 
 def base_quality(previous, base_index: int) -> float | None:
@@ -68,32 +71,39 @@ class Tracker:
 
     # -- base images --------------------------------------------------------------------------
     def set_base(self, index: int, image: np.ndarray, u: np.ndarray, u_prev2: np.ndarray | None,
-                 base_quality: float | None = None, gradient: np.ndarray | None = None) -> None:
+                 base_quality: float | None = None, gradient: np.ndarray | None = None,
+                 mask: np.ndarray | None = None) -> None:
         block = self.block
         position = self.points + u
         centres = lattice(position, block)
         min_std = self.s.match.min_std
+        active = self.active_u8
+        if mask is not None:  # blocks of the base holding masked pixels are not matched against it
+            active = (self.active & ~blocks_touching(mask, centres, block)).astype(np.uint8)
         self.state = TrackerState(base_index=index, base_image=image, base_u=u.copy(), centres=centres,
                             frac=position - centres,
                             min_std=default_min_std(image) if min_std is None else float(min_std),
                             base_quality=base_quality, u_prev=u.copy(), u_prev2=u_prev2,
-                            base_gradient=gradient, gradient_prev=gradient)
+                            base_gradient=gradient, gradient_prev=gradient, base_mask=mask, base_active=active)
 
-    def first_frame(self, image: np.ndarray):
+    def first_frame(self, image: np.ndarray, mask: np.ndarray | None = None):
         """Frame 0: its own base; statuses from matching it against itself, u = 0 exactly."""
         n = len(self.points)
         zero = np.zeros((n, 2))
-        self.set_base(0, image, zero, None, gradient=np.zeros((n, 2, 2)) if self.refine is not None else None)
+        self.set_base(0, image, zero, None, gradient=np.zeros((n, 2, 2)) if self.refine is not None else None,
+                      mask=mask)
         self.settings.min_std = self.state.min_std
         self.settings.gain, self.settings.offset = 1.0, 0.0
-        _, score, status = core.match_points(image, image, self.state.centres, None, self.active_u8, self.settings)
+        _, score, status = core.match_points(image, image, self.state.centres, None, self.state.base_active,
+                                             self.settings)
         status = np.where(np.isin(status, (int(Status.low_texture), int(Status.outside))), status,
                           np.uint8(Status.ok)).astype(np.uint8)
         return zero, score, status, False, self.state.base_gradient
 
-    def step(self, t: int, image: np.ndarray):
-        """Match frame t; returns (u, score, status, updated, gradient) and advances the state
-        (gradient: the total IC-GN gradient, None without refinement)."""
+    def step(self, t: int, image: np.ndarray, mask: np.ndarray | None = None):
+        """Match frame t (`mask`: its masked pixels, or None); returns (u, score, status, updated,
+        gradient) and advances the state (gradient: the total IC-GN gradient, None without
+        refinement)."""
         st, m = self.state, self.s.match
         pred = st.u_prev.copy()
         if self.s.track.predict == "velocity" and st.u_prev2 is not None:
@@ -103,10 +113,13 @@ class Tracker:
         s = self.settings
         s.min_std = st.min_std
         if m.normalize:
-            s.gain, s.offset = brightness_map(st.base_image, image, self.roi)
+            s.gain, s.offset = brightness_map(st.base_image, image, usable_pixels(self.roi, st.base_mask, mask))
         else:
             s.gain, s.offset = 1.0, 0.0
-        d, score, status = core.match_points(st.base_image, image, st.centres, search_centres, self.active_u8, s)
+        d, score, status = core.match_points(st.base_image, image, st.centres, search_centres, st.base_active, s)
+        if mask is not None:  # the matched block holds masked pixels of this frame: no measurement
+            hit = blocks_touching(mask, st.centres + d, self.block, match_margin(m.fit_window))
+            status[hit & (status != int(Status.outside))] = int(Status.outside)
         grad_b = None
         if self.refine is not None:
             grad_b = self.refine_step(image, d, status)
@@ -129,7 +142,7 @@ class Tracker:
             st.base_quality = quality
         updated = self.decide(t, u, valid, quality)
         if updated:
-            self.set_base(t, image, u, st.u_prev, gradient=gradient)
+            self.set_base(t, image, u, st.u_prev, gradient=gradient, mask=mask)
         else:
             st.u_prev2, st.u_prev = st.u_prev, u
             st.gradient_prev = gradient
@@ -165,8 +178,10 @@ class Tracker:
         grad, _, _, _ = refine_icgn(st.base_image, image, st.centres, d, status, self.refine, gradient=seed)
         return grad
 
-    def restore(self, previous: Track, base_index: int, base_image: np.ndarray) -> None:
-        """Rebuild the tracker state after frame len(previous) - 1 from the stored results."""
+    def restore(self, previous: Track, base_index: int, base_image: np.ndarray,
+                base_mask: np.ndarray | None = None) -> None:
+        """Rebuild the tracker state after frame len(previous) - 1 from the stored results (and the
+        base image with its mask, re-read from the frames)."""
         T = len(previous)
         u_b = previous.u[base_index]
         u_prev2_at_base = previous.u[base_index - 1] if base_index >= 1 else None
@@ -174,7 +189,7 @@ class Tracker:
         if self.refine is not None and g is None:
             raise ValueError("the stored run has no IC-GN gradient to resume a refine='icgn' run from")
         self.set_base(base_index, base_image, u_b, u_prev2_at_base, base_quality(previous, base_index),
-                      gradient=None if self.refine is None else g[base_index].copy())
+                      gradient=None if self.refine is None else g[base_index].copy(), mask=base_mask)
         st = self.state
         if T - 1 > base_index:
             st.u_prev = previous.u[T - 1].copy()
