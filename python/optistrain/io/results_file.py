@@ -24,6 +24,7 @@ import datetime
 import errno
 import json
 import os
+import re
 import shutil
 
 import h5py
@@ -78,7 +79,8 @@ def _row_bytes(h5_or_layout) -> int:
     return total
 
 
-def _check_space(path: str, needed: int, what: str) -> None:
+def _check_space(path: str, needed: int, what: str, advice: str = "free some space or choose another out (--out)") \
+        -> None:
     """Raise ResultsWriteError (ENOSPC) unless the folder of `path` has `needed` bytes free."""
     folder = os.path.dirname(os.path.abspath(path))
     try:
@@ -88,8 +90,44 @@ def _check_space(path: str, needed: int, what: str) -> None:
     margin = 1 << 20
     if free < needed + margin:
         raise ResultsWriteError(f"{path}: not enough free space for {what}: it needs about "
-                                f"{_mb(needed + margin)}, {folder} has {_mb(free)} free; free some space or choose "
-                                "another out (--out)", errno.ENOSPC, path)
+                                f"{_mb(needed + margin)}, {folder} has {_mb(free)} free; {advice}", errno.ENOSPC, path)
+
+
+def _reserve(path: str, nbytes: int, what: str, advice: str) -> None:
+    """Give the file `nbytes` more bytes on disk past its end (``posix_fallocate``) before the HDF5
+    library allocates space for `what`: HDF5 then writes into space the file has, and a disk
+    that is full (or a file-size limit) fails here, cleanly, before HDF5 has recorded an end of
+    file that is not on disk (which would leave the whole file unreadable: "truncated file").
+    HDF5 trims the file to what it uses when it closes it."""
+    try:
+        fd = os.open(path, os.O_RDWR)
+    except OSError:
+        return
+    try:
+        os.posix_fallocate(fd, os.fstat(fd).st_size, int(nbytes))
+    except OSError as exc:
+        if exc.errno in (errno.EOPNOTSUPP, errno.EINVAL, errno.ENOSYS):
+            return  # a file system without preallocation: HDF5's own error will tell
+        raise ResultsWriteError(f"{path}: no room for {what}: {os.strerror(exc.errno)} (errno {exc.errno}); "
+                                f"{advice}", exc.errno, path) from None
+    finally:
+        os.close(fd)
+
+
+def _repair_end(path: str) -> None:
+    """After a failed write: if HDF5 recorded an end of file beyond the bytes on disk (its
+    allocation succeeded, the write did not), extend the file with a hole to that end, so that it
+    opens again; the frames counted by ``frames`` were flushed before and read back intact."""
+    try:
+        h5py.File(path, "r").close()
+        return
+    except H5_ERRORS as exc:
+        found = re.search(r"stored_eof = (\d+)", str(exc))
+    if found and int(found.group(1)) > os.path.getsize(path):
+        try:
+            os.truncate(path, int(found.group(1)))
+        except OSError:
+            pass
 
 
 def _mb(nbytes: int) -> str:
@@ -193,6 +231,7 @@ class Writer:
         """Open an existing file to append to it; rows at and above ``frames`` (an incomplete last
         frame, or allocated space) are overwritten by the next frames."""
         path = os.fspath(path)
+        _reserve(path, 1 << 20, "reopening it", "free space on its disk and resume again")
         h5 = open_file(path, "r+")
         writer = cls(h5, path, length)
         try:
@@ -226,7 +265,12 @@ class Writer:
             return
         target = self.length if self.length and rows <= self.length else rows + GROW_FRAMES - 1
         layout = {name: (h5[name].shape[1:], h5[name].dtype, None, h5[name].chunks[0]) for name in _per_frame(h5)}
-        _check_space(self.path, (target - have) * _row_bytes(layout), f"{target - have} more frames")
+        needed = (target - have) * _row_bytes(layout)
+        advice = (f"the {self.frames} frames stored are kept: free space on its disk and continue the run with "
+                  "--resume (resume=True)")
+        _check_space(self.path, needed, f"{target - have} more frames", advice)
+        h5.flush()
+        _reserve(self.path, needed + needed // 8 + (1 << 20), f"{target - have} more frames", advice)
         for name in _per_frame(h5):
             h5[name].resize(target, axis=0)
 
@@ -282,7 +326,11 @@ class Writer:
             self.h5.close()
         except H5_ERRORS as exc:
             if not self.failed:
+                self.failed = True
+                _repair_end(self.path)
                 raise self._failed("closing the file", exc) from None
+        if self.failed:
+            _repair_end(self.path)
 
 
 def _check_format(h5: h5py.File, path) -> None:
@@ -477,7 +525,11 @@ def write_derived(path, strain_field, gauges: dict | None = None, gauge_valid: d
     arrays = {k: v for k, v in strain_field.to_dict().items() if isinstance(v, np.ndarray)
               and k not in ("points", "grid_shape")}
     needed = sum(v.nbytes for v in arrays.values()) + sum(np.asarray(v).nbytes * 2 for v in (gauges or {}).values())
-    _check_space(path, needed, "the strain and gauge results")
+    _check_space(path, needed, "the strain and gauge results",
+                 "the tracked frames are all stored (report and export compute strain from them); to store the strain "
+                 "too, free space and repeat with --resume")
+    _reserve(path, needed + needed // 8 + (1 << 20), "the strain and gauge results",
+             "the tracked frames are all stored; free space and repeat with --resume")
     with open_file(path, "r+") as h5:
         _check_format(h5, path)
         try:
