@@ -216,7 +216,12 @@ def similarity_map(ref, cur, point, block: int = 32, search: int = 8, *, k: floa
     ref, cur = as_pair(ref, cur)
     block = _checked_int("block", block, 3)
     search = _checked_int("search", search, 0)
-    x, y = (float(v) for v in point)
+    try:
+        x, y = (float(v) for v in point)
+    except (TypeError, ValueError):
+        raise TypeError(f"point must be two numbers (x, y) in pixels, got {point!r}") from None
+    if not (abs(x) < 2**30 and abs(y) < 2**30):
+        raise ValueError(f"point must be a finite (x, y) position in pixels, got {tuple(point)!r}")
     x0 = int(np.floor(x - (block - 1) / 2 + 0.5))
     y0 = int(np.floor(y - (block - 1) / 2 + 0.5))
     values, (dx0, dx1, dy0, dy1), status = core.csm_surface(ref, cur, x0, y0, block, -search, search,

@@ -117,7 +117,7 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
-def _config_from_args(args) -> dict:
+def config_from_args(args) -> dict:
     given = {key: getattr(args, key) for key in OPTION if getattr(args, key, None) is not None}
     if args.preset is not None:
         given["preset"] = args.preset
@@ -161,7 +161,7 @@ def _parse_gauge(text: str) -> dict:
 
 
 def cmd_run(args) -> int:
-    cfg = _config_from_args(args)
+    cfg = config_from_args(args)
     tr = run(cfg, resume=args.resume, overwrite=args.overwrite, progress=not args.quiet)
     print(f"{len(tr)} frames tracked ({tr.grid_shape[0]}x{tr.grid_shape[1]} grid, "
           f"{int(tr.valid[-1].sum())}/{int(tr.active.sum())} points valid in the last frame); "
