@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -135,3 +137,107 @@ def test_to_mm_carries_the_shape_gradient_through_a_perspective_plane():
         np.testing.assert_allclose(mm.gradient[i], dQ @ np.linalg.inv(dP) - np.eye(2), atol=1e-8)
     # a pure scale leaves a gradient unchanged
     np.testing.assert_allclose(optistrain.Calibration.from_scale(0.02).to_mm(f).gradient, f.gradient, atol=1e-15)
+
+
+# ------------------------------------------------------------------ degenerate input, bad files
+
+from optistrain.analysis.calibration import CalibrationError, CalibrationWarning  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def views():
+    return [render(np.array(r, float), np.array(t, float)) for r, t in POSES[:6]]
+
+
+def test_repeated_and_parallel_views_are_refused(views):
+    """One view four times (OpenCV alone returns fx = 7718 px for a true 800 with RMS 0.013 px), views
+    whose board planes are parallel (only turned about the optical axis and shifted: fx comes out
+    428 px for a true 900, with a covariance that says +-0.06 %), and near-identical views."""
+    with pytest.raises(CalibrationError, match=r"only 1 of the 4 views .* \(repeated: 1 = 0, 2 = 0, 3 = 0\)"):
+        optistrain.calibrate([views[0]] * 4, board=BOARD, square=SQUARE)
+    parallel = [render(np.array([0.0, 0.0, 0.1 * k]), np.array([-20.0 + 3 * k, -12.0 + 2 * k, 110.0])) for k in range(5)]
+    with pytest.raises(CalibrationError, match="parallel planes"):
+        optistrain.calibrate(parallel, board=BOARD, square=SQUARE)
+    r, t = (np.array(v, float) for v in POSES[0])
+    near = [render(r + 0.002 * k, t + 0.05 * k) for k in range(5)]
+    with pytest.raises(CalibrationError, match="parallel planes|not determine"):
+        optistrain.calibrate(near, board=BOARD, square=SQUARE)
+
+
+def test_a_repeated_view_among_good_ones_is_left_out(views):
+    with pytest.warns(CalibrationWarning, match=r"views 4 = 0 show the board where an earlier view does"):
+        with_repeat = optistrain.calibrate(views[:4] + [views[0]], board=BOARD, square=SQUARE)
+    alone = optistrain.calibrate(views[:4], board=BOARD, square=SQUARE)
+    np.testing.assert_array_equal(with_repeat.camera_matrix, alone.camera_matrix)
+    assert abs(alone.camera_matrix[0, 0] / K[0, 0] - 1) < 0.005
+
+
+def test_too_few_corners_and_implausible_focal_length():
+    """A 3x3-corner board, small in noisy images: the calibration's own standard deviation of fx
+    (15 % here) refuses it; a 125-image-width focal length is computed but warned about."""
+    rng = np.random.default_rng(0)
+    small = [np.clip(optistrain.synthetic.chessboard_view(K, DIST, np.array(r, float), np.array(t, float), (H, W),
+                                                          (3, 3), 4.0) + rng.normal(0, 25, (H, W)), 0, 255).astype(np.uint8)
+             for r, t in POSES[:3]]
+    with pytest.raises(CalibrationError, match=r"do not determine the focal length .* more corners"):
+        optistrain.calibrate(small, board=(3, 3), square=4.0)
+    tele = np.array([[1e5, 0, 400.0], [0, 1e5, 300.0], [0, 0, 1]])   # 125 image widths
+    far = [optistrain.synthetic.chessboard_view(tele, np.zeros(5), np.array(r, float),
+                                                np.array([t[0], t[1], t[2] * 12000 / 110]), (H, W), BOARD, SQUARE)
+           for r, t in POSES[:8]]
+    with pytest.warns(CalibrationWarning, match="implausible focal length"):
+        optistrain.calibrate(far, board=BOARD, square=SQUARE)
+
+
+def test_bad_arguments_give_one_line(views):
+    for kwargs, message in ((dict(square=np.inf), "square must be the square size in mm, a finite number > 0"),
+                            (dict(square="5mm"), "square must be"), (dict(board=(9, 6.5)), "board must be"),
+                            (dict(board=(2, 6)), "board must be .* 3..1000")):
+        with pytest.raises(ValueError, match=message) as info:
+            optistrain.calibrate(views[:3], **{"board": BOARD, "square": SQUARE, **kwargs})
+        assert "\n" not in str(info.value)
+    for images, message in (([np.zeros((0, 0))] * 3, r"images\[0\] must be at least 16 x 16"),
+                            ([np.full((60, 80), np.nan)] * 3, r"images\[0\] contains NaN"),
+                            ([views[0], "view.png", views[1]], r"images\[1\] must be an array of numbers"),
+                            (views[0], "one 2-D array"), (5, "sequence of 2-D arrays")):
+        with pytest.raises((ValueError, TypeError), match=message):
+            optistrain.calibrate(images, board=BOARD, square=SQUARE)
+
+
+def test_calibration_files_are_checked_against_their_schema(cal, tmp_path):
+    path = tmp_path / "cal.json"
+    cal.save(path)
+    loaded = optistrain.Calibration.load(path)
+    np.testing.assert_array_equal(loaded.camera_matrix, cal.camera_matrix)
+    good = {**cal.to_dict(), "homography": None, "units": "px"}  # (other tests may have set a scale on cal)
+    cases = [({"a": 1}, "unknown key 'a'"), ({}, "neither a camera model"), ([1, 2], "must be a JSON object"),
+             ({**good, "camera_matrix": [[1, 0], [0, 1]]}, "camera_matrix must be null or 3x3"),
+             ({**good, "camera_matrix": [[-900, 0, 400], [0, 900, 300], [0, 0, 1]]}, "fx and fy > 0"),
+             ({**good, "dist_coeffs": [0.1, 0.2, 0.3]}, "dist_coeffs must be"),
+             ({**good, "image_size": [800.5, 600]}, "image_size must be"),
+             ({**good, "homography": [[0, 0, 0], [0, 0, 0], [0, 0, 1]]}, "determinant is 0"),
+             ({**good, "units": "mm"}, "units must be"), ({**good, "rms": "low"}, "rms must be")]
+    for content, message in cases:
+        path.write_text(json.dumps(content))
+        with pytest.raises(CalibrationError, match=message) as info:
+            optistrain.Calibration.load(path)
+        assert str(path) in str(info.value) and "\n" not in str(info.value)
+    path.write_text("{not json")
+    with pytest.raises(CalibrationError, match="is not a JSON calibration file"):
+        optistrain.Calibration.load(path)
+
+
+def test_run_refuses_a_calibration_file_that_is_not_one(tmp_path, capsys):
+    from optistrain.app.cli import main
+
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for k, img in enumerate(optistrain.synthetic.sequence((64, 64), [optistrain.synthetic.Translation(0.2 * k, 0)
+                                                                      for k in range(3)], noise=1.0, seed=1)):
+        cv2.imwrite(str(folder / f"f_{k}.png"), img)
+    (tmp_path / "cal.json").write_text('{"a": 1}')
+    code = main(["run", "--images", str(folder), "--calibration", str(tmp_path / "cal.json"), "--out",
+                 str(tmp_path / "r.h5"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "cal.json: unknown key 'a'" in err, err
+    assert not (tmp_path / "r.h5").exists()

@@ -83,11 +83,11 @@ def _gray8(image, name="image") -> np.ndarray:
 def _board(board, square) -> tuple[tuple[int, int], float, np.ndarray]:
     try:
         cols, rows = (int(v) for v in board)
-        ok = (cols, rows) == tuple(board) and 2 <= cols <= 1000 and 2 <= rows <= 1000
+        ok = (cols, rows) == tuple(board) and 3 <= cols <= 1000 and 3 <= rows <= 1000
     except (TypeError, ValueError, OverflowError):
         ok = False
     if not ok:
-        raise ValueError(f"board must be (inner corners per row, per column), two integers 2..1000, got {board!r}")
+        raise ValueError(f"board must be (inner corners per row, per column), two integers 3..1000 (OpenCV's limits), got {board!r}")
     try:
         square = float(square)
     except (TypeError, ValueError):
@@ -386,9 +386,11 @@ def calibrate(images, board=(9, 6), square: float = 5.0, *, min_views: int = 3, 
     ValueError
         Images of different sizes or not images; CalibrationError (a ValueError) for fewer than
         `min_views` views with the board found (the message lists the views where it was not), fewer
-        distinct views (a view repeated is left out with a :class:`CalibrationWarning`), too few
-        corners for the unknowns, or views that do not determine the focal length (its standard
-        deviation above 5 % of it; above 1 % is a warning, as is an implausible focal length).
+        distinct views (a view repeated is left out with a :class:`CalibrationWarning`), board
+        planes parallel in all views (Zhang's degenerate case), or views that do not determine the
+        focal length (too few corners, too little tilt or noise: its standard deviation from the
+        calibration's covariance above 5 % of it; above 1 % is a warning, as is an implausible
+        focal length).
     """
     cv2 = _cv2()
     (cols, rows), square, obj = _board(board, square)
@@ -420,7 +422,6 @@ def calibrate(images, board=(9, 6), square: float = 5.0, *, min_views: int = 3, 
         raise CalibrationError(f"a {cols}x{rows} chessboard was found in {len(imgpoints)} of {len(images)} views "
                                f"(not in views {missing}); at least {needed} are needed")
     objpoints, imgpoints, found = _distinct_views(objpoints, imgpoints, found, needed)
-    _check_constraints(cols * rows, len(imgpoints))
     try:
         rms, K, dist, rvecs, tvecs, std, _, _ = cv2.calibrateCameraExtended(objpoints, imgpoints, size, None, None,
                                                                             flags=flags)
@@ -459,16 +460,6 @@ def _distinct_views(objpoints, imgpoints, found, needed: int):
     return [objpoints[k] for k in keep], [imgpoints[k] for k in keep], [found[k] for k in keep]
 
 
-def _check_constraints(corners: int, views: int) -> None:
-    """Refuse a problem with fewer equations than unknowns: 2 per corner and view, against the 9
-    intrinsics (fx, fy, cx, cy, 5 distortion) and 6 pose parameters per view."""
-    equations, unknowns = 2 * corners * views, 9 + 6 * views
-    if equations < 2 * unknowns:
-        raise CalibrationError(f"too few corners: {corners} per view in {views} views give {equations} equations for "
-                               f"{unknowns} unknowns (at least twice as many are needed); use a board with more "
-                               "squares or more views")
-
-
 def _check_tilts(rvecs) -> None:
     """Refuse views whose board planes are all (nearly) parallel: Zhang's method is then degenerate
     (any focal length fits, and the covariance does not show it: 0.06 % for a true 900 px found as
@@ -493,7 +484,8 @@ def _check_intrinsics(K: np.ndarray, std: np.ndarray, size: tuple[int, int]) -> 
     fx, fy = float(K[0, 0]), float(K[1, 1])
     sx, sy = (float(v) for v in std[:2]) if std.size >= 2 else (math.inf, math.inf)
     rel = max(sx / fx, sy / fy) if fx > 0 and fy > 0 else math.inf
-    advice = "add views with the board tilted in different directions (about 20-40 degrees) and filling the image"
+    advice = ("add views with the board tilted in different directions (about 20-40 degrees) and filling the image, "
+              "or use a board with more corners")
     if not (math.isfinite(rel) and rel <= _MAX_STD):
         raise CalibrationError(f"the views do not determine the focal length (fx = {fx:.1f} +- {sx:.1f} px, "
                                f"fy = {fy:.1f} +- {sy:.1f} px): {advice}")

@@ -74,8 +74,8 @@ def _board(text: str) -> tuple[int, int]:
         cols, rows = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise argparse.ArgumentTypeError(f"board must be COLSxROWS inner corners, e.g. 9x6, got {text!r}") from None
-    if cols < 2 or rows < 2:
-        raise argparse.ArgumentTypeError(f"board needs at least 2x2 inner corners, got {text!r}")
+    if cols < 3 or rows < 3:
+        raise argparse.ArgumentTypeError(f"board needs at least 3x3 inner corners (OpenCV's limit), got {text!r}")
     return cols, rows
 
 
