@@ -2,9 +2,12 @@
 
 A masked pixel holds no data (a reflection, a marker, a dropout, a NaN the camera software
 masked). optistrain leaves such pixels out of every measurement: a point whose block contains a
-masked pixel, in the reference image (or a sequence's base image, at the block's lattice position
-there) or at its matched position in the current image, is not measured in that image pair and
-gets status ``outside``; in a sequence it then follows its neighbours like any lost point. The
+masked pixel in the reference image (or a sequence's base image, at the block's lattice position
+there), or whose search region in the current image does (the block moved over every candidate
+displacement, plus the sub-pixel fit's neighbourhood), is not measured in that image pair and gets
+status ``outside``; in a sequence it then follows its neighbours like any lost point. The search
+region, not only the matched position, must be clear: where the true match touches the mask a
+false peak elsewhere in the window could otherwise win and look valid. The
 global grey-level map (``normalize``) is computed over pixels unmasked in both images. Before the
 images reach the C++ core the masked pixels are replaced by the mean of the others, so no NaN or
 garbage value enters any sum. With a calibration the mask is undistorted with the image; with a
@@ -90,8 +93,8 @@ def blocks_touching(mask: np.ndarray, centres: np.ndarray, block: int, margin: i
 
 
 def match_margin(fit_window: int) -> int:
-    """Pixels around a matched block that its sub-pixel estimate also read: the CSM candidates of
-    the fit window around the integer peak (which lies within a pixel of the estimate)."""
+    """Pixels beyond the search window that a match also reads: the CSM candidates of the sub-pixel
+    fit window around the integer peak, and the image-shift refinement's resampling."""
     return int(fit_window) // 2 + 1
 
 

@@ -86,7 +86,7 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
     ref, cur : (H, W) ndarray
         Reference and current images: uint8, uint16, float32 or float64, same shape. Numpy masked
         arrays are honoured (:mod:`optistrain.analysis.masks`): a point whose block contains a
-        masked pixel of `ref`, or of `cur` at its matched position, gets status ``outside``.
+        masked pixel of `ref`, or whose search region in `cur` does, gets status ``outside``.
     settings : optistrain.Settings, optional
         All options at once, e.g. ``Settings.paper()`` (the paper's method exactly); default
         ``Settings.default()``. Options given by name below override it.
@@ -163,8 +163,9 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
             raise ValueError('search_centres is only used with strategy="full"')
         u, score, status, _ = core.match_propagate(ref, cur, centres, *grid_shape, active, cs,
                                                    propagation_struct(m))
-    if cur_mask is not None:  # the matched block in cur holds masked pixels: no measurement
-        hit = blocks_touching(cur_mask, centres + u, block, match_margin(m.fit_window))
+    if cur_mask is not None:  # a candidate block in cur could hold masked pixels: no measurement
+        around = centres if search_centres is None else centres + search_centres
+        hit = blocks_touching(cur_mask, around, block, search + match_margin(m.fit_window))
         status[hit & (status != int(core.Status.outside))] = \
             int(core.Status.outside)
 

@@ -117,8 +117,9 @@ class Tracker:
         else:
             s.gain, s.offset = 1.0, 0.0
         d, score, status = core.match_points(st.base_image, image, st.centres, search_centres, st.base_active, s)
-        if mask is not None:  # the matched block holds masked pixels of this frame: no measurement
-            hit = blocks_touching(mask, st.centres + d, self.block, match_margin(m.fit_window))
+        if mask is not None:  # a candidate block could hold masked pixels of this frame: no measurement
+            hit = blocks_touching(mask, st.centres + search_centres, self.block,
+                                  self.settings.search + match_margin(m.fit_window))
             status[hit & (status != int(Status.outside))] = int(Status.outside)
         grad_b = None
         if self.refine is not None:
