@@ -194,3 +194,11 @@ def test_bare_track_file_reports_its_own_settings(frames, tmp_path):
     optistrain.track(frames, out=out, block=24, step=12, search=3, refine="icgn", progress=False)
     cfg = load_run(out).cfg
     assert cfg["block"] == 24 and cfg["step"] == 12 and cfg["refine"] == "icgn"
+
+
+def test_a_tiny_smoothing_sigma_is_the_identity(frames):
+    """smooth = 2.5e-232 (found by the fuzz suite) gave NaN displacements: sigma squared underflows."""
+    tiny = optistrain.match(frames[0], frames[3], block=16, step=8, smooth=2.5e-232)
+    off = optistrain.match(frames[0], frames[3], block=16, step=8, smooth=0)
+    np.testing.assert_array_equal(tiny.u, off.u)
+    assert np.isfinite(optistrain.track(frames, smooth=1e-200, **OPTS).u).all()

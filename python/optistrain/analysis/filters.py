@@ -68,6 +68,14 @@ def replace_outliers(field: Field, method: str = "rms", **options) -> Field:
     return dataclasses.replace(field, u=u, status=status)
 
 
+def smooth_arrays(u: np.ndarray, status: np.ndarray, grid_shape: tuple[int, int], sigma: float) -> None:
+    """:func:`smooth` in place on arrays (u (n, 2), status (n,)). A sigma whose square underflows to
+    0 (below 1e-162 grid units) is the identity and is not passed to the core, whose kernel would
+    divide 0 by 0 (found by the fuzz suite: ``smooth=2.5e-232`` gave NaN displacements)."""
+    if sigma * sigma > 0:
+        core.gaussian_smooth(u, status, *grid_shape, sigma)
+
+
 def smooth(field: Field, sigma: float = 0.5) -> Field:
     """Gaussian smoothing of the valid vectors of a field.
 
@@ -77,5 +85,5 @@ def smooth(field: Field, sigma: float = 0.5) -> Field:
     and holes. Invalid points are neither used nor changed; ``sigma=0`` returns a copy.
     """
     u = field.u.copy()
-    core.gaussian_smooth(u, field.status, *field.grid_shape, _finite("sigma", sigma))
+    smooth_arrays(u, field.status, field.grid_shape, _finite("sigma", sigma))
     return dataclasses.replace(field, u=u)

@@ -10,7 +10,7 @@ from ..data.field import Field
 from ..native import core, match_struct, propagation_struct
 from ..settings import SEARCH_PAIR, Settings, check_section_keys
 from ..settings.docs import options_section
-from .filters import replace_outliers_arrays
+from .filters import replace_outliers_arrays, smooth_arrays
 from .grid import block_grid, default_block, inside_roi
 from .images import as_pair, as_roi, brightness_map, prefilter as gaussian_prefilter
 from .masks import blocks_touching, mask_of, match_margin, prepare_mask, usable_pixels
@@ -181,7 +181,7 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
     if m.outliers is not None:
         replace_outliers_arrays(u, status, grid_shape, m.outliers, factor=m.outlier_factor, floor=m.outlier_floor,
                                 threshold=m.median_threshold, eps=m.median_eps)
-    core.gaussian_smooth(u, status, *grid_shape, m.smooth)
+    smooth_arrays(u, status, grid_shape, m.smooth)
 
     record = settings_record(s, block, step, search, min_std, roi is not None)
     record["calibration"] = None if calibration is None else calibration.to_dict()

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from ..analysis.calibration import Calibration
+from ..analysis.calibration import Calibration, CalibrationError
 from ..analysis.gauges import Gauges, extensometer, strain_gauge
 from ..analysis.strain import strain
 from ..analysis.tracking.sequence import track
@@ -52,6 +52,8 @@ def load_calibration(cfg: dict):
             raise ConfigError(f"calibration: no such file: {path}")
         try:
             return Calibration.load(path)
+        except CalibrationError as exc:
+            raise ConfigError(f"calibration: {exc}") from None
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise ConfigError(f"calibration: cannot read {path} as an optistrain calibration ({exc})") from exc
     if cfg.get("scale"):

@@ -17,7 +17,7 @@ from ...data.status import Status, is_valid
 from ...data.track_result import Track, frame_quality
 from ...native import core
 from ...settings import Settings
-from ..filters import replace_outliers_arrays
+from ..filters import replace_outliers_arrays, smooth_arrays
 from ..images import brightness_map
 from ..masks import blocks_touching, match_margin, usable_pixels
 from ..matching import default_min_std
@@ -128,7 +128,7 @@ class Tracker:
         if m.outliers is not None:
             replace_outliers_arrays(d, status, self.grid_shape, m.outliers, factor=m.outlier_factor,
                                     floor=m.outlier_floor, threshold=m.median_threshold, eps=m.median_eps)
-        core.gaussian_smooth(d, status, *self.grid_shape, m.smooth)
+        smooth_arrays(d, status, self.grid_shape, m.smooth)
         valid = is_valid(status)
         d[~valid] = d_pred[~valid]
         fill_lost(d, valid, self.grid_shape)
