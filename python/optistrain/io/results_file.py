@@ -99,12 +99,15 @@ def _reserve(path: str, nbytes: int, what: str, advice: str) -> None:
     that is full (or a file-size limit) fails here, cleanly, before HDF5 has recorded an end of
     file that is not on disk (which would leave the whole file unreadable: "truncated file").
     HDF5 trims the file to what it uses when it closes it."""
+    fallocate = getattr(os, "posix_fallocate", None)  # not on macOS or Windows: HDF5's own error tells there
+    if fallocate is None:
+        return
     try:
         fd = os.open(path, os.O_RDWR)
     except OSError:
         return
     try:
-        os.posix_fallocate(fd, os.fstat(fd).st_size, int(nbytes))
+        fallocate(fd, os.fstat(fd).st_size, int(nbytes))
     except OSError as exc:
         if exc.errno in (errno.EOPNOTSUPP, errno.EINVAL, errno.ENOSYS):
             return  # a file system without preallocation: HDF5's own error will tell
