@@ -10,9 +10,10 @@ from ..data.field import Field
 from ..native import core, match_struct, propagation_struct
 from ..settings import SEARCH_PAIR, Settings, with_overrides
 from ..settings.docs import options_section
-from .filters import replace_outliers_arrays
+from .filters import replace_outliers_arrays, smooth_arrays
 from .grid import block_grid, default_block, inside_roi
 from .images import as_pair, as_roi, brightness_map, prefilter as gaussian_prefilter
+from .masks import blocks_touching, mask_of, match_margin, prepare_mask, usable_pixels
 from .refinement import refine_icgn, refine_struct_for, warn_if_refinement_struggles
 
 __all__ = ["MATCH_SECTIONS", "default_min_std", "match", "match_settings", "similarity_map"]
@@ -77,7 +78,9 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
     Parameters
     ----------
     ref, cur : (H, W) ndarray
-        Reference and current images: uint8, uint16, float32 or float64, same shape.
+        Reference and current images: uint8, uint16, float32 or float64, same shape. Numpy masked
+        arrays are honoured (:mod:`optistrain.analysis.masks`): a point whose block contains a
+        masked pixel of `ref`, or whose search region in `cur` does, gets status ``outside``.
     settings : optistrain.Settings, optional
         All options at once, e.g. ``Settings.paper()`` (the paper's method exactly); default
         ``Settings.default()``. Options given by name below override it.
@@ -120,10 +123,12 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
     """
     s = match_settings(settings, options)
     m, threads = s.match, s.run.threads
+    masks = (mask_of(ref), mask_of(cur))
     ref, cur = as_pair(ref, cur)
     if calibration is not None:
         ref, cur = as_pair(calibration.undistort(ref), calibration.undistort(cur))
     ref, cur = gaussian_prefilter(ref, m.prefilter), gaussian_prefilter(cur, m.prefilter)
+    ref_mask, cur_mask = (prepare_mask(mask, calibration, m.prefilter) for mask in masks)
     block, step, search = resolved_geometry(ref.shape, s, SEARCH_PAIR)
     min_std = default_min_std(ref) if m.min_std is None else m.min_std
     refining = s.refine.refine is not None
@@ -131,10 +136,13 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
                       shift_iterations=0 if refining else None)  # IC-GN supersedes the image-shift refinement
     roi = as_roi(roi, ref.shape)
     if m.normalize:
-        cs.gain, cs.offset = brightness_map(ref, cur, roi)
+        cs.gain, cs.offset = brightness_map(ref, cur, usable_pixels(roi, ref_mask, cur_mask))
 
     centres, grid_shape = block_grid(ref.shape, block, step)
     active = inside_roi(centres, roi)
+    if ref_mask is not None:
+        active = ((np.ones(len(centres), np.uint8) if active is None else active)
+                  & ~blocks_touching(ref_mask, centres, block)).astype(np.uint8)
     if m.strategy == "full" and search_centres is None:
         x0, y0 = (int(round(v - (block - 1) / 2)) for v in centres[0])
         u, score, status = core.match_grid(ref, cur, x0, y0, step, *grid_shape, active, cs)
@@ -149,6 +157,11 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
             raise ValueError('search_centres is only used with strategy="full"')
         u, score, status, _ = core.match_propagate(ref, cur, centres, *grid_shape, active, cs,
                                                    propagation_struct(m))
+    if cur_mask is not None:  # a candidate block in cur could hold masked pixels: no measurement
+        around = centres if search_centres is None else centres + search_centres
+        hit = blocks_touching(cur_mask, around, block, search + match_margin(m.fit_window))
+        status[hit & (status != int(core.Status.outside))] = \
+            int(core.Status.outside)
 
     extra = {}
     if refining:
@@ -162,7 +175,7 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
     if m.outliers is not None:
         replace_outliers_arrays(u, status, grid_shape, m.outliers, factor=m.outlier_factor, floor=m.outlier_floor,
                                 threshold=m.median_threshold, eps=m.median_eps)
-    core.gaussian_smooth(u, status, *grid_shape, m.smooth, 0 if threads is None else threads)
+    smooth_arrays(u, status, grid_shape, m.smooth, threads)
 
     record = settings_record(s, block, step, search, min_std, roi is not None)
     record["calibration"] = None if calibration is None else calibration.to_dict()
@@ -198,7 +211,12 @@ def similarity_map(ref, cur, point, block: int = 32, search: int = 8, *, k: floa
     ref, cur = as_pair(ref, cur)
     block = _checked_int("block", block, 3)
     search = _checked_int("search", search, 0)
-    x, y = (float(v) for v in point)
+    try:
+        x, y = (float(v) for v in point)
+    except (TypeError, ValueError):
+        raise TypeError(f"point must be two numbers (x, y) in pixels, got {point!r}") from None
+    if not (abs(x) < 2**30 and abs(y) < 2**30):
+        raise ValueError(f"point must be a finite (x, y) position in pixels, got {tuple(point)!r}")
     x0 = int(np.floor(x - (block - 1) / 2 + 0.5))
     y0 = int(np.floor(y - (block - 1) / 2 + 0.5))
     values, (dx0, dx1, dy0, dy1), status = core.csm_surface(ref, cur, x0, y0, block, -search, search,

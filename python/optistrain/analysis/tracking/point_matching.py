@@ -13,6 +13,7 @@ import numpy as np
 
 from ...data.status import Status
 from ...native import core
+from ..masks import blocks_touching, match_margin
 from ..refinement import refine_icgn
 
 __all__ = ["PointRequest", "PointResult", "measure_points"]
@@ -30,12 +31,19 @@ class PointRequest:
         Points to measure (None: all).
     seed_gradient : (n, 2, 2) float64 or None
         IC-GN seed shapes (the previous frame's gradient since the same base); None without IC-GN.
+    frame_mask : (H, W) bool or None
+        Masked pixels of the current frame (a masked array): a point whose search region (block,
+        window and fit margin) touches one is ``outside``, whatever window it is searched with.
+    block : int
+        Block side, px (needed with `frame_mask`).
     """
 
     centres: np.ndarray
     search_centres: np.ndarray
     active: np.ndarray | None
     seed_gradient: np.ndarray | None = None
+    frame_mask: np.ndarray | None = None
+    block: int = 0
 
 
 @dataclass
@@ -60,6 +68,10 @@ def measure_points(base_image: np.ndarray, image: np.ndarray, request: PointRequ
     """
     d, score, status = core.match_points(base_image, image, request.centres, request.search_centres, request.active,
                                          match_settings)
+    if request.frame_mask is not None:  # a candidate block could hold masked pixels: no measurement
+        hit = blocks_touching(request.frame_mask, request.centres + request.search_centres, request.block,
+                              match_settings.search + match_margin(match_settings.fit_window))
+        status[hit & (status != int(Status.outside))] = int(Status.outside)
     if refine_settings is None:
         return PointResult(d, score, status)
     gradient, _, _, _ = refine_icgn(base_image, image, request.centres, d, status, refine_settings,

@@ -181,7 +181,8 @@ class _Research:
         idx = np.flatnonzero(todo)
         req, res = self.request, self.result
         seed = None if req.seed_gradient is None else req.seed_gradient[idx]
-        sub = PointRequest(np.ascontiguousarray(req.centres[idx]), np.ascontiguousarray(centres[idx]), None, seed)
+        sub = PointRequest(np.ascontiguousarray(req.centres[idx]), np.ascontiguousarray(centres[idx]), None, seed,
+                           req.frame_mask, req.block)
         serial = idx.size * (2 * search + 1) ** 2 < SERIAL_WORK
         settings = struct_with(self.settings, search=int(search), **({"threads": 1} if serial else {}))
         refine = self.refine

@@ -30,13 +30,15 @@ import numpy as np
 from ...data.field import Field
 from ...data.track_result import Track
 from ...io import results_file as results
-from ...io.frames import FrameError, read_frames
+from ...io.frames import FrameError, frame_digest, read_frames
+from ...io.hdf5 import ResultsFileError, ResultsWriteError
 from ...native import match_struct
 from ...settings import SEARCH_TRACK, Settings, with_overrides
 from ...settings.docs import options_section
 from ...version import __version__
 from ..grid import block_grid, inside_roi
 from ..images import as_image, as_roi, prefilter as gaussian_prefilter
+from ..masks import filled, mask_of, prepare_mask
 from ..matching import resolved_geometry, settings_record
 from ..refinement import refine_struct_for
 from .base_update import policy_for
@@ -88,7 +90,7 @@ def _calibration_scale(calibration, shape, source) -> float:
 
 def track(frames, settings: Settings | None = None, *, roi=None, calibration=None, out=None, resume: bool = False,
           overwrite: bool = False, progress: bool = True, callback: Callable | None = None, pattern: str | None = None,
-          **options) -> Track:
+          file_attrs: dict | None = None, **options) -> Track:
     """Follow the points of a block grid on frame 0 through a sequence (Lagrangian tracking).
 
     Parameters
@@ -96,6 +98,9 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     frames : str, Path, sequence of arrays, iterator or FrameSource
         A folder of images, a glob, a multi-page TIFF, a video, or in-memory frames (see
         :func:`optistrain.read_frames`). Only the current frame and the base image are held in memory.
+        Frames that are numpy masked arrays are honoured (:mod:`optistrain.analysis.masks`): a
+        point whose block holds masked pixels (in its base image, or in a frame at its matched
+        position) is ``outside`` in that frame and follows its neighbours.
     settings : optistrain.Settings, optional
         All options at once (default ``Settings.default()``; ``Settings.paper()`` is the paper's
         method). Options given by name override it.
@@ -112,7 +117,9 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         An existing file is never replaced unless ``overwrite=True`` (FileExistsError otherwise).
     resume : bool
         With `out`: continue the run stored there (same frames and settings) from its last complete
-        frame; the result is identical to an uninterrupted run. A missing file starts a new run.
+        frame; the result is identical to an uninterrupted run. A missing file, or one left before
+        its first frame was stored, starts a new run. Frame 0 must be the stored run's (its SHA-256
+        is recorded in the file): other frames raise ValueError.
     overwrite : bool
         Replace an existing `out` file.
     progress : bool
@@ -123,6 +130,9 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         (the result then has ``complete=False``).
     pattern : str, optional
         Glob pattern when `frames` is a folder.
+    file_attrs : dict of str, optional
+        Further root attributes of the results file, written when it is created (and on resume),
+        e.g. the run configuration of ``optistrain run``: a killed run's file carries them too.
     **options
         Any option of the ``match``, ``refine`` and ``track`` sections of the settings model, and
         ``threads`` (listed under Other Parameters). ``search`` is the half-width around each
@@ -143,6 +153,10 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         exception's ``track`` attribute.
     FileExistsError
         If `out` exists and neither ``resume`` nor ``overwrite`` is set.
+    optistrain.io.hdf5.ResultsWriteError
+        (an OSError) Writing `out` failed (disk full, I/O error): the run stops at once; the frames
+        stored before stay in the file and resume; the partial :class:`Track` is the exception's
+        ``track`` attribute (None if the file cannot be read back).
 
     Notes
     -----
@@ -167,21 +181,26 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     if resume and out is None:
         raise ValueError("resume=True needs out= (the results file to continue)")
     if resume and overwrite:
-        raise ValueError("resume and overwrite exclude each other")
+        raise ValueError("resume and overwrite exclude each other: resume continues the stored run, overwrite "
+                         "replaces it")
     if out is not None and not resume and not overwrite and results.exists(out):
         raise FileExistsError(f"{out} exists; pass overwrite=True to replace it or resume=True to continue it")
     source = read_frames(frames, pattern)
     length = source.length()
 
-    def prepare(frame, what: str) -> np.ndarray:
+    def prepare(frame, what: str) -> tuple[np.ndarray, np.ndarray | None]:
+        """The frame as the core matches it, and its masked pixels (None: none)."""
+        mask = mask_of(frame)
+        frame = filled(frame, what)
         if calibration is not None:
             frame = calibration.undistort(frame)
-        return gaussian_prefilter(as_image(frame, what), m.prefilter)
+        return gaussian_prefilter(as_image(frame, what), m.prefilter), prepare_mask(mask, calibration, m.prefilter)
 
     timing = {"read": 0.0, "match": 0.0, "write": 0.0, "researched": 0}
-    previous = results.load(out) if (resume and results.exists(out)) else None
+    previous = _stored_run(out) if (resume and results.exists(out)) else None
     if previous is not None and len(previous) == 0:
-        previous = None  # killed before frame 0 was stored: start again
+        previous = None  # killed before frame 0 was stored: start again, in its place
+        overwrite = True
     scale = s.track.scale
     if calibration is not None and scale is None and getattr(calibration, "units", "px") == "mm":
         scale = _calibration_scale(calibration, previous.image_shape if previous is not None else None, source)
@@ -193,7 +212,8 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         if first is None:
             raise ValueError("the sequence has no frames")
         _, name0, stamp0, frame0 = first
-        image0 = prepare(frame0, f"frame 0 ({name0})")
+        digest0 = frame_digest(frame0)
+        image0, mask0 = prepare(frame0, f"frame 0 ({name0})")
         shape = image0.shape
     else:
         start = len(previous)
@@ -204,20 +224,27 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         record["calibration"] = None if calibration is None else calibration.to_dict()
         results.check_resumable(previous, {k: v for k, v in record.items()}, source.description, length)
         base_index = results.resume_base(previous)
-        base_image = None
+        base_image = digest0 = None
         if source.seekable:
             base_image = source.read(base_index)
+            digest0 = frame_digest(source.read(0))
             iterator = source.iter_from(start)
         else:
             iterator = source.iter_from(0)
             for index, name, stamp, frame in iterator:
+                if index == 0:
+                    digest0 = frame_digest(frame)
                 if index == base_index:
                     base_image = frame
                 if index >= start - 1:
                     break
             if base_image is None:
                 raise FrameError(start, f"frame {start}", "the sequence ends before the stored run's last frame")
-        base_image = prepare(base_image, f"frame {base_index} (base)")
+        stored0 = results.read_attr(out, results.FRAME0_ATTR)
+        if stored0 is not None and stored0 != digest0:
+            raise ValueError(f"cannot resume {out}: frame 0 differs from the stored run's (SHA-256 {digest0[:12]}..., "
+                             f"stored {str(stored0)[:12]}...): these are not the frames the run was started on")
+        base_image, base_mask = prepare(base_image, f"frame {base_index} (base)")
         if base_image.shape != shape:
             raise FrameError(base_index, previous.names[base_index],
                              f"shape {base_image.shape} differs from the stored run's {shape}")
@@ -273,14 +300,24 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
 
     if out is not None:
         clock = time.perf_counter()
+        attrs = dict(file_attrs or {})
         if previous is None:
+            attrs[results.FRAME0_ATTR] = digest0
             writer = results.Writer.create(out, points=points, grid_shape=grid_shape, image_shape=shape,
                                            active=active, settings=record, scale=scale,
                                            source=source.description, version=__version__,
-                                           length=length, overwrite=overwrite, gradient=refining)
+                                           length=length, overwrite=overwrite, gradient=refining, attrs=attrs)
         else:
-            writer = results.Writer.reopen(out)
+            writer = results.Writer.reopen(out, attrs=attrs, length=length)
         timing["write"] += time.perf_counter() - clock
+
+    def stored_so_far():
+        """The frames in the file after a failed write (None if it cannot be read back)."""
+        writer.close()
+        try:
+            return results.load(out)
+        except (OSError, ValueError):
+            return None
 
     bar = None
     try:
@@ -289,14 +326,14 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         bar = tqdm(total=length, initial=start, unit="frame", disable=not progress, desc="track")
         if previous is None:
             clock = time.perf_counter()
-            u, score, status, upd, grad = tracker.first_frame(image0)
+            u, score, status, upd, grad = tracker.first_frame(image0, mask0)
             timing["match"] += time.perf_counter() - clock
             keep_going = emit(0, name0, stamp0, u, score, status, 0, upd, grad)
             bar.update(1)
             start = 1
         else:
             keep_going = True
-            tracker.restore(previous, base_index, base_image)
+            tracker.restore(previous, base_index, base_image, base_mask)
         complete = True
         t = start
         if keep_going:
@@ -316,11 +353,11 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
                     err = FrameError(index, name, f"shape {frame.shape} differs from the sequence's {tuple(shape)}")
                     err.track = build(False)
                     raise err
-                image = prepare(frame, f"frame {index} ({name})")
+                image, mask = prepare(frame, f"frame {index} ({name})")
                 timing["read"] += time.perf_counter() - clock
                 clock = time.perf_counter()
                 base_index = tracker.state.base_index
-                u, score, status, upd, grad = tracker.step(index, image)
+                u, score, status, upd, grad = tracker.step(index, image, mask)
                 timing["match"] += time.perf_counter() - clock
                 bar.update(1)
                 t = index + 1
@@ -334,11 +371,23 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         if writer is not None:
             writer.finish(complete)
         return build(complete)
+    except ResultsWriteError as err:
+        err.track = stored_so_far()
+        raise
     finally:
         if bar is not None:
             bar.close()
         if writer is not None:
             writer.close()
+
+
+def _stored_run(out) -> Track:
+    """The run stored at `out`, for resuming it (ValueError naming the file if it cannot be)."""
+    try:
+        return results.load(out)
+    except ResultsFileError as exc:
+        raise ResultsFileError(f"cannot resume: {exc}; pass overwrite=True (--overwrite) to replace the file") \
+            from None
 
 
 track.__doc__ += options_section(TRACK_SECTIONS, TRACK_EXTRA)
