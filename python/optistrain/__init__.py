@@ -4,6 +4,8 @@ Conventions (``docs/method.md``): image coordinates (x, y) = (column, row) with 
 centre of the top-left pixel; displacement u = current - reference position; pixel units.
 """
 
+from importlib.metadata import version as _distribution_version
+
 from . import filters, grid, synthetic
 from .field import Field
 from .matching import match, similarity_map
@@ -15,7 +17,7 @@ from .frames import FrameError, read_frames
 from .results import load
 from .track import Track, track
 
-__version__ = "0.1.0"
+__version__ = _distribution_version("optistrain")  # defined once: pyproject.toml
 __all__ = [
     "Calibration", "Field", "FrameError", "Gauges", "Status", "StrainField", "Track", "__version__",
     "calibrate", "extensometer", "filters", "grid", "load", "match", "read_frames", "similarity_map", "strain",

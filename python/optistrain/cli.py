@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import __version__
+
 
 class UserError(Exception):
     """An error in what the user asked for, reported as one line."""
@@ -248,6 +250,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="optistrain", description="Displacement and strain fields of strength "
                                      "tests from camera images, by block matching.")
     parser.add_argument("--verbose", action="store_true", help="show tracebacks on errors")
+    parser.add_argument("--version", action="version", version=f"optistrain {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     demo = sub.add_parser("demo", help="render a synthetic tensile test and run the whole pipeline on it")
