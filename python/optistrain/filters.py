@@ -52,7 +52,7 @@ def replace_outliers(field: Field, method: str = "rms", **options) -> Field:
         ``"rms"``: the paper's test (method.md §5.1), read per component c: with m_c the mean and
         r_c = sqrt(mean(u_c^2)) of the neighbours' components, the vector is anomalous when
         ``|u_c - m_c| > max(factor * r_c, floor)`` for either component, and is replaced by
-        (m_x, m_y). ``factor`` (default 0.5) is the paper's |RMS|/2; ``floor`` (pixels, default 1)
+        (m_x, m_y). ``factor`` (default 0.5) is the paper's ``|RMS|/2``; ``floor`` (pixels, default 1)
         keeps the test from rejecting noise where the displacement itself is near zero.
         ``"median"``: normalised median test (Westerweel & Scarano 2005): anomalous when
         ``|u_c - med_c| / (median |u_c,i - med_c| + eps) > threshold`` (defaults 2 and 0.1 px);
