@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs everything optistrain needs on a Debian 12 machine, idempotently:
 #   system packages (compiler, CMake, Eigen, Ceres; with --dev also GoogleTest and Google Benchmark),
-#   a virtual environment in .venv, and the package itself (with --dev: test and bench extras).
+#   a virtual environment in .venv, and the package itself (with --dev: the test, bench, docs and
+#   dist extras: pytest, benchmark tools, Sphinx, and the wheel tools build/auditwheel/patchelf).
 # Usage: bash scripts/install.sh [--dev]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -27,6 +28,6 @@ python=${PYTHON:-python3}
 [[ -x .venv/bin/python ]] || "$python" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null
 extras=""
-(( dev )) && extras="[test,bench]"
+(( dev )) && extras="[test,bench,docs,dist]"
 echo "building and installing optistrain${extras} into .venv"
 .venv/bin/python -m pip install -q ".${extras}"
