@@ -34,10 +34,10 @@ def option_sections() -> list[tuple[str, list]]:
 
 
 def default_text(option) -> str:
-    if hasattr(option, "describe_default"):
-        return option.describe_default()
     if getattr(option, "required", False):
         return "required"
+    if hasattr(option, "describe_default"):
+        return option.describe_default()
     return "none" if option.default is None else repr(option.default)
 
 
