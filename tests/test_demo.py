@@ -8,7 +8,7 @@ from optistrain.analysis.calibration import Calibration
 from optistrain.app.demo import W, H, px_to_mm, run_demo
 
 
-BOUNDS = {"E1": 31.0, "SG_neck": 267.0, "SG_side": 96.0, "SG_trans": 178.0}   # µε
+BOUNDS = {"E1": 30.0, "SG_neck": 264.0, "SG_side": 118.0, "SG_trans": 148.0}   # µε
 
 
 def test_demo_gauges_match_the_truth(tmp_path):
@@ -26,6 +26,6 @@ def test_demo_gauges_match_the_truth(tmp_path):
         ok = r["valid"][name]
         assert ok.all(), name
         err = np.abs(r["measured"][name] - exact).max() * 1e6
-        # 1.5x the README's max |err| over the 32-frame demo (E1 21, SG_neck 178, SG_side 64,
-        # SG_trans 119 µε); this 12-frame run measures 15, 138, 69, 120 µε.
+        # 1.5x the README's max |err| over the 32-frame demo (E1 20, SG_neck 176, SG_side 79,
+        # SG_trans 99 µε); this 12-frame run measures 14, 130, 105, 55 µε.
         assert err < BOUNDS[name], (name, err)

@@ -63,7 +63,7 @@ class MatchSettings:
     outliers: str | None = option("rms", "anomalous-vector replacement: the paper's neighbour-RMS test, the "
                                   "normalised median test, or none", "str", choices=("rms", "median", None))
     outlier_factor: float = option(0.5, "RMS test: a component is anomalous when it differs from the neighbours' "
-                                   "mean by more than factor x their RMS (the paper's |RMS|/2)", "float",
+                                   "mean by more than factor x their RMS (the paper's half-RMS threshold)", "float",
                                    minimum=0.0, maximum=1e6)
     outlier_floor: float = option(1.0, "RMS test: smallest difference ever called anomalous (keeps the test from "
                                   "rejecting noise where the displacement is near zero)", "float", unit="px",
@@ -249,27 +249,23 @@ class Settings:
     def paper(cls) -> Settings:
         """The method of Rodriguez et al. (2011) exactly, as ``../shared/docs/method.md`` states it.
 
-        ===============================  ============================================================
-        method.md                        setting
-        ===============================  ============================================================
-        §2 blocks N x N, N by image size  ``block = None`` (16/32/64 px), ``step = None`` (N/2)
-        §2 integer search, no pyramid     ``strategy = "full"`` over ``±search`` (default 16 px)
-        §3 CSM = R / (1 + k NMSE), k 0.2  ``k = 0.2``; no brightness normalisation
-                                          (``normalize = False``), no score threshold
-                                          (``min_score = -1``), only constant blocks refused
-                                          (``min_std = 0``)
-        §4 2-D Gaussian LM on 3 x 3       ``subpixel = "gaussian"``, ``fit_window = 3``; no
-                                          image-shift iterations (``shift_iterations = 0``), no
-                                          IC-GN (``refine = None``), no prefilter
-        §5.1 anomalous vectors, |RMS|/2   ``outliers = "rms"``, ``outlier_factor = 0.5``, no floor
-                                          (``outlier_floor = 0``)
-        §5.2 Gaussian smoothing           ``smooth = 0.5`` grid units
-        §6 base updated every N frames,   ``update = "every"``, ``every = 10``, search centred on
-           search centred on the point    the current position (``predict = "previous"``); lost
-                                          points are not searched again (``research = None``)
-        §8 strain from differences of     ``strain_support = 0``: any three non-collinear valid
-           neighbouring blocks            neighbours give a strain
-        ===============================  ============================================================
+        Line by line against method.md:
+
+        - §2 blocks N x N, N by image size, no pyramid: ``block = None`` (16/32/64 px),
+          ``step = None`` (N/2), ``strategy = "full"`` over ``±search`` (default 16 px).
+        - §3 CSM = R / (1 + k NMSE), k = 0.2: ``k = 0.2``; no brightness normalisation
+          (``normalize = False``), no score threshold (``min_score = -1``), only constant blocks
+          refused (``min_std = 0``).
+        - §4 2-D Gaussian LM on 3 x 3: ``subpixel = "gaussian"``, ``fit_window = 3``; no image-shift
+          iterations (``shift_iterations = 0``), no IC-GN (``refine = None``), no prefilter.
+        - §5.1 anomalous vectors, half the neighbours' RMS: ``outliers = "rms"``,
+          ``outlier_factor = 0.5``, no floor (``outlier_floor = 0``).
+        - §5.2 Gaussian smoothing: ``smooth = 0.5`` grid units.
+        - §6 base updated every N frames, search centred on the point's current position:
+          ``update = "every"``, ``every = 10``, ``predict = "previous"``; lost points are not
+          searched again (``research = None``).
+        - §8 strain from differences of neighbouring blocks: ``strain_support = 0`` (any three
+          non-collinear valid neighbours give a strain).
         """
         return cls().replace(normalize=False, min_score=-1.0, min_std=0.0, shift_iterations=0, refine=None,
                              prefilter=0.0, outliers="rms", outlier_factor=0.5, outlier_floor=0.0, smooth=0.5,
