@@ -11,7 +11,7 @@ dev=0
 [[ "${1:-}" == "--dev" ]] && dev=1
 
 packages=(g++ cmake ninja-build libeigen3-dev libceres-dev)
-(( dev )) && packages+=(libgtest-dev libbenchmark-dev chromium)  # chromium: the report's browser test
+(( dev )) && packages+=(libgtest-dev libbenchmark-dev chromium ccache)  # chromium: browser tests; ccache: the wheel builds
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

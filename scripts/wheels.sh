@@ -26,6 +26,11 @@ EOF
 )
 fi
 export PATH="$root/.venv/bin:$PATH"   # auditwheel needs patchelf on PATH
+# The C++ core compiles the same for every CPython: ccache serves it from the first build.
+if command -v ccache >/dev/null; then
+  export SKBUILD_CMAKE_DEFINE="CMAKE_CXX_COMPILER_LAUNCHER=ccache"
+  export CCACHE_DIR="${CCACHE_DIR:-$root/build/ccache}" CCACHE_NOHASHDIR=1
+fi
 
 # The interpreter of one minor version: the newest pyenv build of it, else pythonX.Y on PATH.
 find_python() {
@@ -116,7 +121,11 @@ for v in $pythons; do
     [[ "$origin" == "$venv"/lib/*/site-packages/optistrain/__init__.py ]] || { echo "FAIL: not the installed wheel"; exit 1; }
     t=$(now); cpu_now c
     rc=0
-    (cd "$run" && "$venv/bin/python" -m pytest -q -p no:cacheprovider --ignore=tests/test_docs.py) || rc=$?
+    # The main run of scripts/test.sh has run the whole suite; against each wheel the tests not
+    # marked slow (tests/conftest.py: SLOW_MODULES), or all of them with OPTISTRAIN_WHEEL_SUITE=all.
+    select=(-m "not slow")
+    [[ "${OPTISTRAIN_WHEEL_SUITE:-}" == all ]] && select=(--ignore=tests/test_docs.py)
+    (cd "$run" && "$venv/bin/python" -m pytest -q -p no:cacheprovider "${select[@]}") || rc=$?
     cpu_now c1; suite_s="$(secs "$t" "$(now)")/$(( c1 - c ))"
     result=passed; (( rc == 0 )) || result=FAILED
     printf "%s\t%s\t%s\t%s\t%s\t%s\t%s\t%s\n" "$v" "$(basename "$repaired")" "$(du -k "$repaired" | cut -f1)" \

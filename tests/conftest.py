@@ -13,6 +13,17 @@ from optistrain import synthetic
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
+# Modules whose tests take long (real data, subprocess kills, fuzzing, browsers, the demo): run once
+# per CI on the main Python; the wheels of the other CPythons run the rest (-m "not slow").
+SLOW_MODULES = {"test_crash", "test_fuzz", "test_real_data", "test_large_motion", "test_demo", "test_docs",
+                "test_report", "test_lab_inputs", "test_cluster"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.module.__name__.rsplit(".", 1)[-1] in SLOW_MODULES:
+            item.add_marker(pytest.mark.slow)
+
 
 def shared_data(folder: str) -> Path:
     """Path of a benchmark folder in ../shared/data, or skip the test with the reason."""
