@@ -14,7 +14,8 @@ from __future__ import annotations
 from . import _core as core
 from .settings import MatchSettings, RefineSettings
 
-__all__ = ["SUBPIXEL", "SHAPES", "MEASURES", "core", "match_struct", "propagation_struct", "refine_struct"]
+__all__ = ["SUBPIXEL", "SHAPES", "MEASURES", "STRUCTS", "core", "match_struct", "propagation_struct", "refine_struct",
+           "struct_copy", "struct_fields", "struct_from_fields"]
 
 SUBPIXEL = {"gaussian": core.Subpixel.gaussian_lm, "gaussian_3point": core.Subpixel.gaussian_3point,
             "none": core.Subpixel.none}
@@ -60,3 +61,38 @@ def refine_struct(r: RefineSettings, *, block: int, min_std: float, threads: int
     s.min_zncc = float(r.min_zncc)
     s.threads = 0 if threads is None else int(threads)
     return s
+
+
+# The core's settings structs by name, for :func:`struct_from_fields`.
+STRUCTS = {"match": core.MatchSettings, "refine": core.RefineSettings, "propagation": core.PropagationSettings}
+
+
+def _field_names(cls) -> tuple[str, ...]:
+    # pybind11's def_readwrite makes a property per struct field: the list is read from the binding.
+    return tuple(name for name, value in vars(cls).items() if isinstance(value, property))
+
+
+def struct_fields(struct) -> dict:
+    """Every field of a core settings struct as plain data (numbers; enums by their integer value):
+    picklable, for structs that must cross a process or machine boundary (a Dask task)."""
+    out = {}
+    for name in _field_names(type(struct)):
+        value = getattr(struct, name)
+        out[name] = int(value) if hasattr(type(value), "__members__") else value
+    return out
+
+
+def struct_from_fields(kind: str, fields: dict, **changes):
+    """The core struct `kind` (a key of :data:`STRUCTS`) with the values of :func:`struct_fields`,
+    then `changes` (e.g. ``threads=1``)."""
+    s = STRUCTS[kind]()
+    for name, value in {**fields, **changes}.items():
+        current = getattr(s, name)  # AttributeError for a field the struct does not have
+        setattr(s, name, type(current)(value) if hasattr(type(current), "__members__") else value)
+    return s
+
+
+def struct_copy(struct, **changes):
+    """A copy of a core settings struct, with some fields changed."""
+    kind = next(k for k, cls in STRUCTS.items() if isinstance(struct, cls))
+    return struct_from_fields(kind, struct_fields(struct), **changes)

@@ -59,6 +59,17 @@ def as_roi(roi, shape: tuple[int, int]) -> np.ndarray | None:
     return roi
 
 
+def prepare_frame(frame, calibration, prefilter_sigma: float, name: str = "frame") -> np.ndarray:
+    """A frame as matching uses it: undistorted with `calibration` (None: as it is), validated as
+    float32 (:func:`as_image`, `name` in its errors), Gaussian-prefiltered (:func:`prefilter`).
+
+    The one preparation of a sequence's frames, wherever they are read (the tracking loop, or a
+    cluster worker reading them itself), so both see the same pixels."""
+    if calibration is not None:
+        frame = calibration.undistort(frame)
+    return prefilter(as_image(frame, name), prefilter_sigma)
+
+
 def brightness_map(ref: np.ndarray, cur: np.ndarray, roi: np.ndarray | None = None) -> tuple[float, float]:
     """Linear grey-level map ``b -> gain * b + offset`` that gives `cur` the mean and standard
     deviation of `ref` (over `roi` when given).

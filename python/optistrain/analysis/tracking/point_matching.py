@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...data.status import Status
-from ...native import core
+from ...native import core, struct_copy
+from ..images import brightness_map
 from ..refinement import refine_icgn
 
 __all__ = ["PointRequest", "PointResult", "measure_points"]
@@ -30,12 +31,19 @@ class PointRequest:
         Points to measure (None: all).
     seed_gradient : (n, 2, 2) float64 or None
         IC-GN seed shapes (the previous frame's gradient since the same base); None without IC-GN.
+    normalize : bool
+        Map the image's grey levels onto the base's first (:func:`~optistrain.analysis.images.brightness_map`,
+        over `roi`): computed where both images are, so a cluster worker computes it itself.
+    roi : (H, W) bool ndarray or None
+        Region of interest of the brightness map (None: the whole image).
     """
 
     centres: np.ndarray
-    search_centres: np.ndarray
+    search_centres: np.ndarray | None
     active: np.ndarray | None
     seed_gradient: np.ndarray | None = None
+    normalize: bool = False
+    roi: np.ndarray | None = None
 
 
 @dataclass
@@ -51,17 +59,22 @@ class PointResult:
 
 
 def measure_points(base_image: np.ndarray, image: np.ndarray, request: PointRequest,
-                   match_settings: core.MatchSettings, refine_settings: core.RefineSettings | None) -> PointResult:
+                   match_settings: core.MatchSettings, refine_settings: core.RefineSettings | None,
+                   spline: core.BSplineImage | None = None) -> PointResult:
     """Match every point of `request` against `base_image` in `image` (float32 images), each
     independently of the others.
 
-    `match_settings` carries the frame's brightness map (gain, offset) and texture threshold;
-    `refine_settings` (None: no IC-GN) its texture threshold.
+    `match_settings` carries the frame's texture threshold and, without ``request.normalize``,
+    its brightness map (gain, offset; with it they are computed here, on a copy); `refine_settings`
+    (None: no IC-GN) its texture threshold. `spline` is `image`'s B-spline when already prepared.
     """
+    if request.normalize:
+        gain, offset = brightness_map(base_image, image, request.roi)
+        match_settings = struct_copy(match_settings, gain=gain, offset=offset)
     d, score, status = core.match_points(base_image, image, request.centres, request.search_centres, request.active,
                                          match_settings)
     if refine_settings is None:
         return PointResult(d, score, status)
-    gradient, _, _, _ = refine_icgn(base_image, image, request.centres, d, status, refine_settings,
-                                    gradient=request.seed_gradient)
+    gradient, _, _, _ = refine_icgn(base_image, image if spline is None else spline, request.centres, d, status,
+                                    refine_settings, gradient=request.seed_gradient)
     return PointResult(d, score, status, gradient, status == int(Status.ok))

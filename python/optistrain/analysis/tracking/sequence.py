@@ -36,7 +36,8 @@ from ...settings import SEARCH_TRACK, Settings, check_section_keys
 from ...settings.docs import options_section
 from ...version import __version__
 from ..grid import block_grid, inside_roi
-from ..images import as_image, as_roi, prefilter as gaussian_prefilter
+from ..distributed.cluster_tracking import ClusterFrames
+from ..images import as_roi, prepare_frame
 from ..matching import resolved_geometry, settings_record
 from ..refinement import refine_struct_for
 from .base_update import policy_for
@@ -92,7 +93,7 @@ def _calibration_scale(calibration, shape, source) -> float:
 
 def track(frames, settings: Settings | None = None, *, roi=None, calibration=None, out=None, resume: bool = False,
           overwrite: bool = False, progress: bool = True, callback: Callable | None = None, pattern: str | None = None,
-          **options) -> Track:
+          client=None, tiles: int | None = None, **options) -> Track:
     """Follow the points of a block grid on frame 0 through a sequence (Lagrangian tracking).
 
     Parameters
@@ -127,6 +128,13 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         (the result then has ``complete=False``).
     pattern : str, optional
         Glob pattern when `frames` is a folder.
+    client : distributed.Client, optional
+        Measure each frame's points on this Dask cluster, in `tiles` contiguous blocks of points
+        (:mod:`optistrain.analysis.distributed`): same results as without it, bit for bit. Frames
+        given as a folder, glob or TIFF stack are read by the workers themselves (the path must
+        be the same on every machine); other frames are read here and scattered once each.
+    tiles : int, optional
+        Tiles per frame with `client` (default: 4 per worker thread).
     **options
         Any option of the ``match``, ``refine`` and ``track`` sections of the settings model, and
         ``threads`` (listed under Other Parameters). ``search`` is the half-width around each
@@ -174,11 +182,13 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     length = source.length()
 
     def prepare(frame, what: str) -> np.ndarray:
-        if calibration is not None:
-            frame = calibration.undistort(frame)
-        return gaussian_prefilter(as_image(frame, what), m.prefilter)
+        return prepare_frame(frame, calibration, m.prefilter, what)
 
     timing = {"read": 0.0, "match": 0.0, "write": 0.0}
+    cluster = None
+    if client is not None:  # frames become references to images the workers read or were sent
+        cluster = ClusterFrames(client, frames, pattern, source, calibration, m.prefilter, tiles=tiles, timing=timing)
+        source, prepare = cluster.source, cluster.prepare
     previous = results.load(out) if (resume and results.exists(out)) else None
     if previous is not None and len(previous) == 0:
         previous = None  # killed before frame 0 was stored: start again
@@ -230,7 +240,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     active = np.ones(len(points), bool) if roi is None else inside_roi(points, roi).astype(bool)
     rsettings = refine_struct_for(s.refine, block, threads) if refining else None  # min_std: per base image
     tracker = Tracker(points, grid_shape, active, s, block, policy_for(s.track), 1.0 if scale is None else scale,
-                      core_settings, roi, refine=rsettings)
+                      core_settings, roi, refine=rsettings, **({} if cluster is None else cluster.seams()))
     record["threads_note"] = "results do not depend on the thread count"
     record["calibration"] = None if calibration is None else calibration.to_dict()
 
@@ -319,7 +329,11 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
                 timing["read"] += time.perf_counter() - clock
                 clock = time.perf_counter()
                 base_index = tracker.state.base_index
-                u, score, status, upd, grad = tracker.step(index, image)
+                try:
+                    u, score, status, upd, grad = tracker.step(index, image)
+                except FrameError as err:  # a frame a cluster worker could not read
+                    err.track = build(False)
+                    raise
                 timing["match"] += time.perf_counter() - clock
                 bar.update(1)
                 t = index + 1
@@ -338,6 +352,8 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
             bar.close()
         if writer is not None:
             writer.close()
+        if cluster is not None:
+            cluster.close()
 
 
 track.__doc__ += options_section(TRACK_SECTIONS, TRACK_EXTRA)

@@ -18,7 +18,6 @@ from ...data.track_result import Track, frame_quality
 from ...native import core
 from ...settings import Settings
 from ..filters import replace_outliers_arrays
-from ..images import brightness_map
 from ..matching import default_min_std
 from .fill import fill_lost, gradient_correction, grid_gradient, lattice
 from .point_matching import PointRequest, measure_points
@@ -57,12 +56,13 @@ class Tracker:
 
     def __init__(self, points, grid_shape, active, settings: Settings, block: int, policy, px_scale: float,
                  core_settings: core.MatchSettings, roi, fraction_gradient: bool = True,
-                 refine: core.RefineSettings | None = None, measure=measure_points):
+                 refine: core.RefineSettings | None = None, measure=measure_points, texture=default_min_std):
         self.points, self.grid_shape, self.active = points, grid_shape, active
         self.s, self.block, self.policy, self.px_scale = settings, block, policy, px_scale
         self.settings, self.roi = core_settings, roi
         self.refine = refine
         self.measure = measure  # the per-point work of a frame (measure_points, or a cluster's tiles)
+        self.texture = texture  # a base image's default min_std (default_min_std, or computed on a worker)
         self.fraction_gradient = fraction_gradient
         self.active_u8 = None if active.all() else active.astype(np.uint8)
         self.state: TrackerState | None = None
@@ -76,7 +76,7 @@ class Tracker:
         min_std = self.s.match.min_std
         self.state = TrackerState(base_index=index, base_image=image, base_u=u.copy(), centres=centres,
                             frac=position - centres,
-                            min_std=default_min_std(image) if min_std is None else float(min_std),
+                            min_std=self.texture(image) if min_std is None else float(min_std),
                             base_quality=base_quality, u_prev=u.copy(), u_prev2=u_prev2,
                             base_gradient=gradient, gradient_prev=gradient)
 
@@ -87,7 +87,8 @@ class Tracker:
         self.set_base(0, image, zero, None, gradient=np.zeros((n, 2, 2)) if self.refine is not None else None)
         self.settings.min_std = self.state.min_std
         self.settings.gain, self.settings.offset = 1.0, 0.0
-        _, score, status = core.match_points(image, image, self.state.centres, None, self.active_u8, self.settings)
+        first = self.measure(image, image, PointRequest(self.state.centres, None, self.active_u8), self.settings, None)
+        score, status = first.score, first.status
         status = np.where(np.isin(status, (int(Status.low_texture), int(Status.outside))), status,
                           np.uint8(Status.ok)).astype(np.uint8)
         return zero, score, status, False, self.state.base_gradient
@@ -103,15 +104,12 @@ class Tracker:
         search_centres = np.ascontiguousarray(np.rint(d_pred), dtype=np.int32)
         s = self.settings
         s.min_std = st.min_std
-        if m.normalize:
-            s.gain, s.offset = brightness_map(st.base_image, image, self.roi)
-        else:
-            s.gain, s.offset = 1.0, 0.0
+        s.gain, s.offset = 1.0, 0.0  # with normalize, measure maps the grey levels (it has both images)
         seed = None
         if self.refine is not None:
             self.refine.min_std = st.min_std
             seed = self.seed_gradient()
-        request = PointRequest(st.centres, search_centres, self.active_u8, seed)
+        request = PointRequest(st.centres, search_centres, self.active_u8, seed, normalize=m.normalize, roi=self.roi)
         result = self.measure(st.base_image, image, request, s, self.refine)
         d, score, status, grad_b, refined = result.d, result.score, result.status, result.gradient, result.refined
         if m.outliers is not None:
