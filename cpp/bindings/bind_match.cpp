@@ -1,4 +1,6 @@
 // Bindings of two-image matching: settings, full search, propagation, CSM surfaces.
+#include <pybind11/stl.h>  // std::optional arguments
+
 #include "common.hpp"
 #include "optistrain/match/csm.hpp"
 #include "optistrain/match/match_grid.hpp"
@@ -48,7 +50,7 @@ py::tuple match_points(const carray<float>& ref, const carray<float>& cur, const
 }
 
 py::tuple match_grid(const carray<float>& ref, const carray<float>& cur, int x0, int y0, int step, int rows,
-                     int cols, const py::object& active, const match::Settings& s) {
+                     int cols, const py::object& active, const match::Settings& s, std::optional<double> grey_offset) {
   const ImageView r = view_of(ref, "ref"), c = view_of(cur, "cur");
   require(rows > 0 && cols > 0 && step > 0, "the grid must have rows, cols and step > 0");
   require(x0 >= 0 && y0 >= 0 && x0 + (cols - 1) * step + s.block <= r.width &&
@@ -60,7 +62,7 @@ py::tuple match_grid(const carray<float>& ref, const carray<float>& cur, int x0,
   py::tuple result = allocate_results(n, &out);
   {
     py::gil_scoped_release release;
-    match::match_grid(r, c, match::BlockGrid{x0, y0, step, rows, cols}, act, s, out);
+    match::match_grid(r, c, match::BlockGrid{x0, y0, step, rows, cols}, act, s, out, grey_offset);
   }
   return result;
 }
@@ -133,8 +135,23 @@ void register_match(py::module_& m) {
         "Match blocks at (n, 2) centres; returns (u (n, 2), score (n,), status (n,)).");
   m.def("match_grid", &match_grid, py::arg("ref").noconvert(), py::arg("cur").noconvert(), py::arg("x0"),
         py::arg("y0"), py::arg("step"), py::arg("rows"), py::arg("cols"), py::arg("active"), py::arg("settings"),
+        py::arg("grey_offset") = py::none(),
         "Full search on a rows x cols block grid (top-left of block (i, j) at x0 + j step, y0 + i step), sharing "
-        "correlations between overlapping blocks; returns (u, score, status).");
+        "correlations between overlapping blocks; returns (u, score, status). grey_offset: the grey level "
+        "subtracted for the correlation sums (default grid_grey_offset of this grid; give a whole grid's value to "
+        "a sub-grid of it to get the whole grid's results bit for bit).");
+  m.def(
+      "grid_grey_offset",
+      [](const carray<float>& ref, int x0, int y0, int step, int rows, int cols, int block) {
+        const ImageView r = view_of(ref, "ref");
+        require(rows > 0 && cols > 0 && step > 0 && block > 0, "the grid must have rows, cols, step and block > 0");
+        require(x0 >= 0 && y0 >= 0 && x0 + (cols - 1) * step + block <= r.width &&
+                    y0 + (rows - 1) * step + block <= r.height,
+                "the block grid must lie inside the reference image");
+        return match::grid_grey_offset(r, match::BlockGrid{x0, y0, step, rows, cols}, block);
+      },
+      py::arg("ref").noconvert(), py::arg("x0"), py::arg("y0"), py::arg("step"), py::arg("rows"), py::arg("cols"),
+      py::arg("block"), "The grey level match_grid subtracts for a block grid (mean of ref over its blocks).");
   m.def("match_propagate", &match_propagate, py::arg("ref").noconvert(), py::arg("cur").noconvert(),
         py::arg("centres").noconvert(), py::arg("rows"), py::arg("cols"), py::arg("active"), py::arg("settings"),
         py::arg("propagation"),

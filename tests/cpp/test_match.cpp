@@ -2,6 +2,7 @@
 // displacement is known exactly: cur is the same analytic pattern as ref, evaluated at x - u.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -10,6 +11,7 @@
 #include <vector>
 
 #include "optistrain/image_view.hpp"
+#include "optistrain/match/match_grid.hpp"
 #include "optistrain/match/match_points.hpp"
 #include "optistrain/match/propagate.hpp"
 #include "optistrain/match/settings.hpp"
@@ -343,3 +345,40 @@ TEST(MatchPropagate, ActiveMask) {
 }
 
 }  // namespace
+
+// A tile of a block grid, matched on crops of the images that cover its blocks and search windows
+// (+ 8 px for the image-shift resampling) with the whole grid's grey offset, gives the whole
+// grid's results bit for bit (tiles on several machines, optistrain.match(client=)). The image
+// edge falls inside the search windows of the corner tile, so clipping is exercised too.
+TEST(MatchGrid, TileOnCropsWithTheWholeGridsGreyOffsetIsBitwiseIdentical) {
+  const SyntheticPair& p = shifted_pair();
+  Settings s = base_settings(20);
+  s.shift_iterations = 2;
+  const BlockGrid whole{2, 3, 10, 19, 22};
+  const int n = whole.rows * whole.cols;
+  Results all(n);
+  match_grid(p.ref_view(), p.cur_view(), whole, nullptr, s, all.view());
+  const double c0 = grid_grey_offset(p.ref_view(), whole, s.block);
+  for (const int corner : {0, 1}) {
+    const int r0 = corner ? 0 : 5, r1 = corner ? 7 : 12, c0i = corner ? 0 : 6, c1 = corner ? 9 : 17;
+    const int margin = s.search + 8;
+    const int bx0 = whole.x0 + c0i * whole.step, by0 = whole.y0 + r0 * whole.step;
+    const int ax0 = std::max(0, bx0 - margin), ay0 = std::max(0, by0 - margin);
+    const int ax1 = std::min(p.w, whole.x0 + (c1 - 1) * whole.step + s.block + margin);
+    const int ay1 = std::min(p.h, whole.y0 + (r1 - 1) * whole.step + s.block + margin);
+    const ImageView ref(p.ref.data() + ay0 * p.w + ax0, ax1 - ax0, ay1 - ay0, p.w);
+    const ImageView cur(p.cur.data() + ay0 * p.w + ax0, ax1 - ax0, ay1 - ay0, p.w);
+    const BlockGrid tile{bx0 - ax0, by0 - ay0, whole.step, r1 - r0, c1 - c0i};
+    Results part(static_cast<std::size_t>(tile.rows) * tile.cols);
+    match_grid(ref, cur, tile, nullptr, s, part.view(), c0);
+    Results expected(part.size());
+    for (int i = 0; i < tile.rows; ++i)
+      for (int j = 0; j < tile.cols; ++j) {
+        const std::size_t k = static_cast<std::size_t>(i) * tile.cols + j;
+        const std::size_t w = static_cast<std::size_t>(r0 + i) * whole.cols + c0i + j;
+        expected.u[2 * k] = all.u[2 * w], expected.u[2 * k + 1] = all.u[2 * w + 1];
+        expected.score[k] = all.score[w], expected.status[k] = all.status[w];
+      }
+    EXPECT_TRUE(part.bitwise_equal(expected)) << (corner ? "corner tile" : "inner tile");
+  }
+}

@@ -15,16 +15,6 @@
 namespace optistrain::match {
 namespace {
 
-// Mean grey level of the reference grid area: subtracting it keeps the float32 products small.
-double grey_offset(const ImageView& ref, const BlockGrid& g, int n) {
-  const int x1 = g.x0 + (g.cols - 1) * g.step + n, y1 = g.y0 + (g.rows - 1) * g.step + n;
-  double sum = 0.0;
-  std::size_t count = 0;
-  for (int y = g.y0; y < y1; y += 4)
-    for (int x = g.x0; x < x1; x += 4) sum += ref.at(x, y), ++count;
-  return count ? sum / static_cast<double>(count) : 0.0;
-}
-
 // Correlation of one cell with every candidate of the +-S window, as float sums.
 class CellCorrelator {
  public:
@@ -59,8 +49,18 @@ class CellCorrelator {
 
 }  // namespace
 
+// Subtracting the mean grey level of the grid area keeps the float32 products small.
+double grid_grey_offset(const ImageView& ref, const BlockGrid& g, int n) {
+  const int x1 = g.x0 + (g.cols - 1) * g.step + n, y1 = g.y0 + (g.rows - 1) * g.step + n;
+  double sum = 0.0;
+  std::size_t count = 0;
+  for (int y = g.y0; y < y1; y += 4)
+    for (int x = g.x0; x < x1; x += 4) sum += ref.at(x, y), ++count;
+  return count ? sum / static_cast<double>(count) : 0.0;
+}
+
 void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, const std::uint8_t* active,
-                const Settings& s, PointResults out) {
+                const Settings& s, PointResults out, std::optional<double> grey_offset) {
   const int n = s.block, step = g.step;
   const std::ptrdiff_t count = static_cast<std::ptrdiff_t>(g.rows) * g.cols;
   const int threads = s.threads > 0 ? s.threads : omp_get_max_threads();
@@ -77,7 +77,7 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
   const int side = 2 * s.search + 1;
   const std::size_t cell_values = static_cast<std::size_t>(side) * side;
   const int cell_cols = g.cols + m - 1;
-  const double c0 = grey_offset(ref, g, n);
+  const double c0 = grey_offset ? *grey_offset : grid_grey_offset(ref, g, n);
   const float fc0 = static_cast<float>(c0), fgain = static_cast<float>(s.gain);
   const float fshift = static_cast<float>(s.offset - c0);
   auto is_active = [&](std::ptrdiff_t i) { return !active || active[i]; };
