@@ -30,11 +30,12 @@ from .analysis.gauges import Gauges, extensometer, strain_gauge
 from .analysis.matching import match, similarity_map
 from .analysis.strain import StrainField, strain
 from .analysis.tracking.sequence import track
+from .app.run_many import run_many
 
 __all__ = [
     "Calibration", "Field", "FrameError", "Gauges", "Settings", "SettingsError", "Status", "StrainField", "Track",
-    "__version__", "calibrate", "extensometer", "filters", "grid", "load", "match", "read_frames", "similarity_map",
-    "strain", "strain_gauge", "synthetic", "track",
+    "__version__", "calibrate", "extensometer", "filters", "grid", "load", "match", "read_frames", "run_many",
+    "similarity_map", "strain", "strain_gauge", "synthetic", "track",
 ]
 
 

@@ -10,6 +10,8 @@ from ..data.field import Field
 from ..native import core, match_struct, propagation_struct
 from ..settings import SEARCH_PAIR, Settings, check_section_keys
 from ..settings.docs import options_section
+from .distributed.pair import match_in_tiles
+from .distributed.tiles import check_tiles
 from .filters import replace_outliers_arrays
 from .grid import block_grid, default_block, inside_roi
 from .images import as_pair, as_roi, brightness_map, prefilter as gaussian_prefilter
@@ -71,7 +73,7 @@ def _checked_int(name: str, value, minimum: int) -> int:
 
 
 def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centres=None, calibration=None,
-          **options) -> Field:
+          client=None, tiles: int | None = None, **options) -> Field:
     """Measure the displacement field between two images by block matching.
 
     Blocks of ``block`` x ``block`` pixels on a grid of spacing ``step`` in `ref` are searched for in
@@ -97,6 +99,16 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
         Both images are undistorted with it before matching (method.md §1 step 3). Points and
         displacements stay in pixels of the undistorted image; ``calibration.to_mm(field)`` maps
         them onto the specimen plane. Its description is stored in ``settings["calibration"]``.
+    client : distributed.Client, optional
+        Run the CSM full search on this Dask cluster, in `tiles` rectangles of the point grid,
+        each task given crops of the images covering its blocks and search windows (for pairs
+        of 100 Mpx and more; :mod:`optistrain.analysis.distributed.pair`). The result is the
+        same as without it, bit for bit. The rest runs here: prefilter, undistortion,
+        brightness map, IC-GN (``refine="icgn"`` samples the current image at absolute
+        positions, so it is not split into crops), outliers, smoothing. Not with
+        ``strategy="propagate"``, whose waves of matches cross any tiling (ValueError).
+    tiles : int, optional
+        Tiles with `client` (default: 4 per worker thread).
     **options
         Any option of the ``match`` and ``refine`` sections of the settings model, and ``threads``
         (listed under Other Parameters).
@@ -126,6 +138,10 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
     """
     s = match_settings(settings, options)
     m, threads = s.match, s.run.threads
+    check_tiles(tiles, client)
+    if client is not None and m.strategy != "full":
+        raise ValueError('strategy="propagate" cannot run on a cluster: its waves of matches cross any tiling of the '
+                         'grid; use strategy="full" with client=, or leave client out')
     ref, cur = as_pair(ref, cur)
     if calibration is not None:
         ref, cur = as_pair(calibration.undistort(ref), calibration.undistort(cur))
@@ -141,14 +157,18 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
 
     centres, grid_shape = block_grid(ref.shape, block, step)
     active = inside_roi(centres, roi)
-    if m.strategy == "full" and search_centres is None:
-        x0, y0 = (int(round(v - (block - 1) / 2)) for v in centres[0])
-        u, score, status = core.match_grid(ref, cur, x0, y0, step, *grid_shape, active, cs)
-    elif m.strategy == "full":
+    if m.strategy == "full" and search_centres is not None:
         search_centres = np.asarray(search_centres, dtype=np.float64)
         if search_centres.shape != centres.shape or not np.isfinite(search_centres).all():
             raise ValueError(f"search_centres must be a finite ({len(centres)}, 2) array")
         search_centres = np.ascontiguousarray(np.rint(search_centres), dtype=np.int32)
+    if client is not None:
+        u, score, status = match_in_tiles(client, ref, cur, centres, grid_shape, step, active, cs, search_centres,
+                                          tiles=tiles)
+    elif m.strategy == "full" and search_centres is None:
+        x0, y0 = (int(round(v - (block - 1) / 2)) for v in centres[0])
+        u, score, status = core.match_grid(ref, cur, x0, y0, step, *grid_shape, active, cs)
+    elif m.strategy == "full":
         u, score, status = core.match_points(ref, cur, centres, search_centres, active, cs)
     else:
         if search_centres is not None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +22,11 @@ from ..io.frames import FrameError
 from ..io.grey import IMAGE_EXTENSIONS, ImageReadError, read_image
 from ..settings import OPTION, OPTIONS, SECTIONS
 from ..version import __version__
+from .cluster import connect
 from .demo import run_demo
 from .report import write_report
 from .run import load_run, roi_mask, run, load_calibration
+from .run_many import run_many
 from .run_config import GAUGE_KEY, GAUGE_KEYS, PRESETS, ConfigError, read_config, resolve
 
 
@@ -54,7 +57,9 @@ def cmd_match(args) -> int:
     given = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
     calibration = load_calibration({"calibration": args.calibration, "scale": None}) if args.calibration else None
     roi = roi_mask(args.roi, ref.shape) if args.roi is not None else None
-    f = match(ref, cur, PRESETS[args.preset or "default"](), roi=roi, calibration=calibration, **given)
+    with _client(args) as client:
+        f = match(ref, cur, PRESETS[args.preset or "default"](), roi=roi, calibration=calibration, client=client,
+                  tiles=args.tiles, **given)
     refine = f.settings["refine"]
     header = "x_px,y_px,ux_px,uy_px,score,status"
     table = np.column_stack([f.points, f.u, f.score, f.status])
@@ -89,6 +94,16 @@ def _positive(text: str) -> float:
     return v
 
 
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return v
+
+
 def cmd_calibrate(args) -> int:
     files = []
     for item in args.images:
@@ -117,14 +132,19 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
-def _config_from_args(args) -> dict:
+def _client(args):
+    """The Dask client of ``--scheduler`` (a context), or none."""
+    return connect(args.scheduler) if args.scheduler else nullcontext(None)
+
+
+def _config_from_args(args, config: str | None) -> dict:
     given = {key: getattr(args, key) for key in OPTION if getattr(args, key, None) is not None}
     if args.preset is not None:
         given["preset"] = args.preset
     if args.gauge:
         given["gauges"] = [_parse_gauge(text) for text in args.gauge]
-    if args.config:
-        cfg = read_config(args.config)
+    if config:
+        cfg = read_config(config)
         if given:
             merged = dict(cfg)
             merged.update(given)
@@ -161,8 +181,12 @@ def _parse_gauge(text: str) -> dict:
 
 
 def cmd_run(args) -> int:
-    cfg = _config_from_args(args)
-    tr = run(cfg, resume=args.resume, overwrite=args.overwrite, progress=not args.quiet)
+    if len(args.config) > 1:
+        return _run_several(args)
+    cfg = _config_from_args(args, args.config[0] if args.config else None)
+    with _client(args) as client:
+        tr = run(cfg, resume=args.resume, overwrite=args.overwrite, progress=not args.quiet, client=client,
+                 tiles=args.tiles)
     print(f"{len(tr)} frames tracked ({tr.grid_shape[0]}x{tr.grid_shape[1]} grid, "
           f"{int(tr.valid[-1].sum())}/{int(tr.active.sum())} points valid in the last frame); "
           f"results written to {cfg['out']}")
@@ -171,6 +195,34 @@ def cmd_run(args) -> int:
         last = ", ".join(f"{k} {v[-1] * 1e6:.0f}" for k, v in data.gauges.items())
         print(f"gauges in the last frame (µε): {last}")
     return 0
+
+
+def _run_several(args) -> int:
+    """Several configurations: one task each on ``--scheduler``'s cluster, else one after the other
+    here. Exit status: the number of runs that failed (at most 100)."""
+    if args.tiles is not None:
+        raise UserError("--tiles splits the frames of one run; with several configurations each run is one task")
+    if args.out is not None:
+        raise UserError("--out names one results file; with several configurations each writes its own (set out "
+                        "in each)")
+    configs = [_config_from_args(args, path) for path in args.config]
+    names = list(args.config)
+    if args.scheduler:
+        with _client(args) as client:
+            outcomes = run_many(configs, client, resume=args.resume, overwrite=args.overwrite, progress=not args.quiet)
+        failed = [(o.name, o.error) for o in outcomes if not o.ok]
+    else:
+        failed = []
+        for name, cfg in zip(names, configs):
+            try:
+                run(cfg, resume=args.resume, overwrite=args.overwrite, progress=not args.quiet)
+                print(f"{name}: results written to {cfg['out']}")
+            except (FrameError, ValueError, TypeError, OSError) as exc:
+                failed.append((name, str(exc)))
+                print(f"{name}: failed: {exc}", file=sys.stderr)
+    print(f"{len(configs)} runs, {len(configs) - len(failed)} succeeded, {len(failed)} failed"
+          + "".join(f"\n  {name}: {error}" for name, error in failed))
+    return min(len(failed), 100)
 
 
 def cmd_report(args) -> int:
@@ -230,6 +282,16 @@ def _add_settings_options(p: argparse.ArgumentParser, sections, extra=()) -> Non
             _add_option(group, OPTION[key])
 
 
+def _add_cluster_options(p: argparse.ArgumentParser, what: str) -> None:
+    group = p.add_argument_group("cluster (Dask)")
+    group.add_argument("--scheduler", metavar="ADDRESS|local:N",
+                       help=f"run on a Dask cluster: a scheduler's address (tcp://host:8786; every machine must see "
+                            f"the files at the same paths) or local:N for N worker processes here; {what}; "
+                            f"the results are the same as without it")
+    group.add_argument("--tiles", type=_positive_int, metavar="N", help="tiles per frame or pair on the cluster "
+                                                              "(default: 4 per worker thread)")
+
+
 def _roi_arg(text: str):
     parts = text.split(",")
     if len(parts) == 4:
@@ -264,8 +326,11 @@ def build_parser() -> argparse.ArgumentParser:
     cal.set_defaults(run=cmd_calibrate)
 
     run = sub.add_parser("run", help="track a sequence into a results file (from a TOML configuration or flags)")
-    run.add_argument("config", nargs="?", help="TOML configuration file, or a results file to repeat its run")
+    run.add_argument("config", nargs="*", help="TOML configuration file, or a results file to repeat its run; "
+                     "several: one run each (exit status: how many failed)")
     _add_settings_options(run, tuple(SECTIONS))
+    _add_cluster_options(run, "with one configuration, each frame's points are matched in tiles on the cluster; "
+                              "with several, each run is one task")
     run.add_argument("--resume", action="store_true", help="continue the run stored in the results file")
     run.add_argument("--overwrite", action="store_true", help="replace an existing results file")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -292,6 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="region of interest: [x0, y0, x1, y1] px or the path of a mask image (non-zero = inside)")
     m.add_argument("--calibration", help="calibration JSON written by 'optistrain calibrate' (undistortion)")
     _add_settings_options(m, MATCH_SECTIONS, MATCH_EXTRA)
+    _add_cluster_options(m, "the full search runs in tiles of the point grid on the cluster")
     m.add_argument("--out", help="CSV file to write (default: standard output)")
     m.set_defaults(run=cmd_match)
     return parser

@@ -23,7 +23,8 @@ from ..io.grey import ImageReadError, read_image
 from ..io.results_file import load, write_derived
 from .run_config import RUN_CONFIG_ATTR, ConfigError, resolve, settings_of, stored_config
 
-__all__ = ["RunData", "gauge_set", "load_calibration", "load_run", "read_gauges", "read_load", "roi_mask", "run"]
+__all__ = ["RunData", "check_out", "gauge_set", "load_calibration", "load_run", "read_gauges", "read_load", "roi_mask",
+           "run"]
 
 
 def roi_mask(roi, shape: tuple[int, int]) -> np.ndarray | None:
@@ -57,9 +58,20 @@ def load_calibration(cfg: dict):
     return None
 
 
-def run(cfg: dict, *, resume: bool = False, overwrite: bool = False, progress: bool = True):
+def check_out(out: Path, resume: bool, overwrite: bool) -> None:
+    """Refuse to replace an existing results file unless resuming or overwriting (ConfigError)."""
+    if out.exists() and not resume and not overwrite:
+        raise ConfigError(f"out: {out} exists; use --resume to continue it or --overwrite to replace it")
+
+
+def run(cfg: dict, *, resume: bool = False, overwrite: bool = False, progress: bool = True, client=None,
+        tiles: int | None = None, threads: int | None = None, callback=None):
     """Track the frames of a resolved configuration into its results file (``cfg["out"]``) and
-    store the configuration in it. Returns the :class:`~optistrain.Track` (pixels)."""
+    store the configuration in it. Returns the :class:`~optistrain.Track` (pixels).
+
+    `client` and `tiles` spread each frame's points over a Dask cluster (see
+    :func:`optistrain.track`); `threads` overrides the configuration's thread count without
+    changing the stored configuration (results do not depend on it); `callback` is track's."""
     images = cfg["images"]
     if not any(c in os.path.basename(images) for c in "*?[") and not os.path.exists(images):
         raise ConfigError(f"images: no such folder or file: {images}")
@@ -72,18 +84,23 @@ def run(cfg: dict, *, resume: bool = False, overwrite: bool = False, progress: b
     roi = roi_mask(cfg["roi"], first.shape[:2])
     out = Path(cfg["out"])
     out.parent.mkdir(parents=True, exist_ok=True)
-    if out.exists() and not resume and not overwrite:
-        raise ConfigError(f"out: {out} exists; use --resume to continue it or --overwrite to replace it")
+    check_out(out, resume, overwrite)
     if resume and out.exists():
         stored = stored_config(out)
         if stored is not None:
             stored = resolve(stored)  # keys added since it was written take their defaults
-        if stored is not None and stored != cfg:
-            diff = sorted(k for k in set(stored) | set(cfg) if stored.get(k) != cfg.get(k))
+        # the thread count does not change results: a run may be resumed with another
+        diff = [] if stored is None else sorted(k for k in set(stored) | set(cfg)
+                                                if k != "threads" and stored.get(k) != cfg.get(k))
+        if diff:
             raise ConfigError(f"cannot resume {out}: the configuration differs from the stored one in {', '.join(diff)}")
     settings = settings_of(cfg)
-    result = track(source, settings, roi=roi, calibration=calibration, out=str(out), resume=resume,
-                   overwrite=overwrite and not resume, progress=progress)
+    if threads is not None:
+        settings = settings.replace(threads=threads)
+    # the path, not the source: cluster workers read the frames from it themselves
+    result = track(images, settings, roi=roi, calibration=calibration, out=str(out), resume=resume,
+                   overwrite=overwrite and not resume, progress=progress, callback=callback, pattern=cfg["pattern"],
+                   client=client, tiles=tiles)
     with h5py.File(out, "r+") as h5:
         h5.attrs[RUN_CONFIG_ATTR] = json.dumps(cfg, sort_keys=True)
     # Strain and gauge readings are stored beside the displacements (groups "strain", "gauges").

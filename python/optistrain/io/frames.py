@@ -35,6 +35,9 @@ class FrameError(ValueError):
         self.index, self.name, self.reason = int(index), str(name), str(reason)
         super().__init__(f"frame {self.index} ({self.name}): {self.reason}")
 
+    def __reduce__(self):  # picklable (raised on a cluster worker, re-raised on the client)
+        return type(self), (self.index, self.name, self.reason)
+
 
 def natural_key(text: str) -> list:
     """Sort key for natural order: ``img2.png`` before ``img10.png``."""

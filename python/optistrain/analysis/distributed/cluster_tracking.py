@@ -168,12 +168,11 @@ class ClusterFrames:
         return self._roi[1]
 
     def close(self) -> None:
-        """Free the run's frames on the workers."""
-        if self.remote:
-            try:
-                self.client.run(drop_frames, self.spec.token)
-            except (OSError, TimeoutError):  # a cluster going away frees them anyway
-                pass
+        """Free what the workers hold of this run (frames, coefficients, brightness maps)."""
+        try:
+            self.client.run(drop_frames, self.spec.token)
+        except (OSError, TimeoutError):  # a cluster going away frees them anyway
+            pass
         self._roi = None
 
 

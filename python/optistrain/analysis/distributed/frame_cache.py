@@ -22,7 +22,7 @@ from ..images import brightness_map
 from ..matching import default_min_std
 from .frame_spec import FrameSpec, OpenSequence
 
-__all__ = ["Memo", "brightness", "drop", "image", "prefetch", "spline", "texture"]
+__all__ = ["Memo", "brightness", "drop", "image", "prefetch", "spline", "texture", "tokens"]
 
 
 class Memo:
@@ -67,6 +67,10 @@ class Memo:
             if len(self._entries) <= self.capacity:
                 break
             del self._entries[key]
+
+    def tokens(self) -> set[str]:
+        with self._lock:
+            return {k[1] for k in self._entries if len(k) > 1}
 
     def drop(self, token: str) -> int:
         """Forget every entry of run `token` (the second item of its keys); returns how many."""
@@ -121,3 +125,8 @@ def texture(spec: FrameSpec, frame: tuple, img: np.ndarray) -> float:
 def drop(token: str) -> int:
     """Forget everything of run `token` (run on every worker by ``Client.run`` when a run ends)."""
     return IMAGES.drop(token) + VALUES.drop(token)
+
+
+def tokens() -> set[str]:
+    """The runs this worker holds something of (what :func:`drop` has not freed yet)."""
+    return IMAGES.tokens() | VALUES.tokens()

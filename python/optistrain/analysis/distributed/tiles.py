@@ -4,10 +4,20 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["default_tiles", "grid_tiles", "point_tiles"]
+__all__ = ["check_tiles", "default_tiles", "grid_tiles", "point_tiles"]
 
 # Fewer points per tile than this cost more in scheduling than they gain in balance.
 MIN_POINTS_PER_TILE = 64
+
+
+def check_tiles(tiles, client) -> None:
+    """Refuse a tile count that cannot be used (ValueError naming it)."""
+    if tiles is None:
+        return
+    if client is None:
+        raise ValueError("tiles is only used with client= (a Dask cluster)")
+    if isinstance(tiles, bool) or not isinstance(tiles, (int, np.integer)) or tiles < 1:
+        raise ValueError(f"tiles must be an integer >= 1, got {tiles!r}")
 
 
 def default_tiles(client, points: int, per_thread: int = 4) -> int:

@@ -37,6 +37,7 @@ from ...settings.docs import options_section
 from ...version import __version__
 from ..grid import block_grid, inside_roi
 from ..distributed.cluster_tracking import ClusterFrames
+from ..distributed.tiles import check_tiles
 from ..images import as_roi, prepare_frame
 from ..matching import resolved_geometry, settings_record
 from ..refinement import refine_struct_for
@@ -172,6 +173,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     """
     s = track_settings(settings, options)
     m, threads = s.match, s.run.threads
+    check_tiles(tiles, client)
     if resume and out is None:
         raise ValueError("resume=True needs out= (the results file to continue)")
     if resume and overwrite:
