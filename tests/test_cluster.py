@@ -238,7 +238,7 @@ def test_worker_killed_mid_run(client, folder):
 def test_client_killed_then_resumed(client, folder, tmp_path):
     out = tmp_path / "killed.h5"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    command = [sys.executable, str(HELPER), str(folder), str(out), "--delay", "0.3",
+    command = [sys.executable, str(HELPER), str(folder), str(out), "--delay", "0.15",
                "--scheduler", client.scheduler.address]
     with subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env) as proc:
         try:
@@ -254,9 +254,13 @@ def test_client_killed_then_resumed(client, folder, tmp_path):
                 proc.kill()
     killed = optistrain.load(out)
     assert 6 <= len(killed) < len(FIELDS) and not killed.complete
-    resumed = optistrain.track(folder, update=4, out=out, resume=True, progress=False, client=client)
-    same_track(resumed, optistrain.track(folder, update=4, progress=False))
-    assert resumed.complete
+    reference = optistrain.track(folder, update=4, progress=False)
+    copy = tmp_path / "killed_copy.h5"
+    copy.write_bytes(out.read_bytes())
+    for path, client_ in ((out, client), (copy, None)):  # resumed with the cluster, and without
+        resumed = optistrain.track(folder, update=4, out=path, resume=True, progress=False, client=client_)
+        same_track(resumed, reference)
+        assert resumed.complete
 
 
 def test_cluster_frames_are_freed(client, folder, frames):

@@ -209,7 +209,8 @@ def _run_several(args) -> int:
     names = list(args.config)
     if args.scheduler:
         with _client(args) as client:
-            outcomes = run_many(configs, client, resume=args.resume, overwrite=args.overwrite, progress=not args.quiet)
+            outcomes = run_many(configs, client, resume=args.resume, overwrite=args.overwrite, progress=not args.quiet,
+                                names=names)
         failed = [(o.name, o.error) for o in outcomes if not o.ok]
     else:
         failed = []

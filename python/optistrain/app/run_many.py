@@ -74,8 +74,8 @@ def run_task(cfg: dict, index: int, topic: str | None) -> dict:
     return {"frames": len(track), "seconds": time.perf_counter() - clock}
 
 
-def run_many(configs, client, *, resume: bool = False, overwrite: bool = False,
-             progress: bool = True) -> list[RunOutcome]:
+def run_many(configs, client, *, resume: bool = False, overwrite: bool = False, progress: bool = True,
+             names: list[str] | None = None) -> list[RunOutcome]:
     """Run several configurations on a Dask cluster, one task each.
 
     Parameters
@@ -90,6 +90,8 @@ def run_many(configs, client, *, resume: bool = False, overwrite: bool = False,
         Replace existing results files (they are removed before the runs start).
     progress : bool
         A progress bar per run (frames), and a line per finished run.
+    names : list of str, optional
+        What to call the runs in messages (default: the file, or ``config K``).
 
     Returns
     -------
@@ -104,7 +106,8 @@ def run_many(configs, client, *, resume: bool = False, overwrite: bool = False,
         raise ValueError("resume and overwrite exclude each other")
     outcomes, todo, writers = [], [], {}
     for k, item in enumerate(configs):
-        name = os.fspath(item) if isinstance(item, (str, os.PathLike)) else f"config {k}"
+        name = names[k] if names is not None else (os.fspath(item) if isinstance(item, (str, os.PathLike))
+                                                    else f"config {k}")
         try:
             cfg = read_config(item) if isinstance(item, (str, os.PathLike)) else resolve(dict(item))
             out = Path(cfg["out"])

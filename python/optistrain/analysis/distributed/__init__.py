@@ -17,8 +17,10 @@ What runs where
     each. The brightness map and the base images' texture threshold need the pixels, so the
     workers compute them.
 ``match(ref, cur, client=...)``
-    Tiles of the point grid; each task gets crops of the images covering its blocks and search
-    windows (:mod:`.pair`).
+    The CSM full search in tiles of the point grid; each task gets crops of the images covering
+    its blocks and search windows (:mod:`.pair`). The rest of ``match`` runs on the client:
+    prefilter, undistortion, brightness map, IC-GN (it samples the current image at absolute
+    positions, so a crop would not interpolate bit for bit), outliers and smoothing.
 ``run_many(configs, client)`` (:mod:`optistrain.app.run_many`)
     One task per run configuration.
 

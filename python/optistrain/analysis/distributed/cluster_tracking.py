@@ -82,9 +82,9 @@ class ClusterFrames:
         Tiles per frame (default :func:`~.tiles.default_tiles`).
     timing : dict, optional
         Receives the cluster's share of the run's time, seconds: ``cluster_wall`` (the client
-        waiting for a frame's tiles), ``cluster_compute`` and ``cluster_wait`` (summed over
-        tiles: matching, and waiting for frames to be read and prepared on the workers),
-        ``cluster_tiles`` (tasks).
+        waiting for a frame's tiles), ``cluster_compute``, ``cluster_compute_cpu`` and
+        ``cluster_wait`` (summed over tiles: matching, its CPU time, and waiting for frames to be
+        read and prepared on the workers), ``cluster_tiles`` (tasks).
     """
 
     def __init__(self, client, frames, pattern, source: FrameSource, calibration, prefilter: float, *,
@@ -100,7 +100,7 @@ class ClusterFrames:
         self.tiles = tiles
         self.shape: tuple[int, int] | None = None  # the sequence's, once known
         self.timing = {} if timing is None else timing
-        for key in ("cluster_wall", "cluster_compute", "cluster_wait", "cluster_tiles"):
+        for key in ("cluster_wall", "cluster_compute", "cluster_compute_cpu", "cluster_wait", "cluster_tiles"):
             self.timing.setdefault(key, 0.0)
         self._roi = None  # (the roi array, its scattered future)
 
@@ -155,6 +155,7 @@ class ClusterFrames:
         parts = self.client.gather(futures)
         for _, stats in parts:
             self.timing["cluster_compute"] += stats["compute"]
+            self.timing["cluster_compute_cpu"] += stats["compute_cpu"]
             self.timing["cluster_wait"] += stats["wait"]
         self.timing["cluster_tiles"] += len(parts)
         self.timing["cluster_wall"] += time.perf_counter() - clock

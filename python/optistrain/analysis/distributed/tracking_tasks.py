@@ -24,8 +24,8 @@ def measure_tile(spec: FrameSpec, base: tuple, cur: tuple, request: PointRequest
     """:func:`measure_points` for one tile of a frame's points.
 
     Returns the tile's :class:`PointResult` and its timing on the worker, seconds: ``wait`` (the
-    frames read and prepared, their B-spline and brightness map; mostly cache hits) and
-    ``compute`` (the matching itself)."""
+    frames read and prepared, their B-spline and brightness map; mostly cache hits), ``compute``
+    (the matching itself) and ``compute_cpu`` (its CPU time: the core runs in this thread)."""
     clock = time.perf_counter()
     if prefetch is not None:
         frame_cache.prefetch(spec, prefetch, shape)
@@ -37,9 +37,9 @@ def measure_tile(spec: FrameSpec, base: tuple, cur: tuple, request: PointRequest
     if request.normalize:  # once per worker and frame pair, not per tile
         match_settings.gain, match_settings.offset = frame_cache.brightness(spec, base, cur, base_image, image, roi)
         request = dataclasses.replace(request, normalize=False, roi=None)
-    ready = time.perf_counter()
+    ready, cpu = time.perf_counter(), time.thread_time()
     result = measure_points(base_image, image, request, match_settings, refine_settings, spline=spline)
-    return result, {"wait": ready - clock, "compute": time.perf_counter() - ready}
+    return result, {"wait": ready - clock, "compute": time.perf_counter() - ready, "compute_cpu": time.thread_time() - cpu}
 
 
 def frame_shape(spec: FrameSpec, frame: tuple) -> tuple[int, int]:

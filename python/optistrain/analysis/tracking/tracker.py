@@ -30,7 +30,7 @@ class TrackerState:
     """Everything the next frame depends on; rebuilt exactly from the results on resume."""
 
     base_index: int
-    base_image: np.ndarray        # float32
+    base_image: np.ndarray        # float32 (on a cluster: the workers' reference to it)
     base_u: np.ndarray            # (n, 2) total displacement of the points in the base frame
     centres: np.ndarray           # (n, 2) block-lattice centres in the base image
     frac: np.ndarray              # (n, 2) point position in the base - centre
