@@ -10,8 +10,8 @@ The package is layered; a module imports only from its own layer or those below
  0    settings     the settings model (pure Python); ``native``, the only importer of ``_core``
  1    data         result containers: status codes, :class:`Field`, :class:`Track`
  2    io           image files and grey levels, frame sources, the results file, export
- 3    analysis     matching, refinement, tracking, strain, gauges, calibration
- 4    app          run configurations, the command line, reports, plots, the demo
+ 3    analysis     matching, refinement, tracking, strain, gauges, calibration; tiles on a Dask cluster
+ 4    app          run configurations, the command line, many runs on a cluster, reports, plots, the demo
 ====  ===========  =========================================================================
 
 ``optistrain.synthetic`` (the test-image generator) is imported only when used.

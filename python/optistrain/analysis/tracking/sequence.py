@@ -131,9 +131,11 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         Glob pattern when `frames` is a folder.
     client : distributed.Client, optional
         Measure each frame's points on this Dask cluster, in `tiles` contiguous blocks of points
-        (:mod:`optistrain.analysis.distributed`): same results as without it, bit for bit. Frames
-        given as a folder, glob or TIFF stack are read by the workers themselves (the path must
-        be the same on every machine); other frames are read here and scattered once each.
+        (:mod:`optistrain.analysis.distributed`): same results as without it, bit for bit, for
+        every option (each point's matching is independent of the others; what couples them
+        stays here). Frames given as a folder, glob or TIFF stack are read by the workers
+        themselves (the path must be the same on every machine); other frames are read here and
+        scattered once each.
     tiles : int, optional
         Tiles per frame with `client` (default: 4 per worker thread).
     **options
