@@ -235,6 +235,17 @@ def test_worker_killed_mid_run(client, folder):
     assert victim not in client.run(os.getpid).values()
 
 
+def test_worker_killed_while_matching_a_pair(client):
+    """The tiles' crops travel in their tasks, so Dask runs a dead worker's tasks again elsewhere."""
+    ref, cur = synthetic.pair((800, 1000), field=synthetic.Translation(2.3, -1.1), noise=1.0, seed=3)
+    reference = optistrain.match(ref, cur, search=8)
+    victim = sorted(client.run(os.getpid).values())[0]
+    threading.Timer(0.15, os.kill, (victim, signal.SIGKILL)).start()
+    same_field(reference, optistrain.match(ref, cur, search=8, client=client, tiles=40))
+    client.wait_for_workers(2, timeout=60)
+    assert victim not in client.run(os.getpid).values()
+
+
 def test_client_killed_then_resumed(client, folder, tmp_path):
     out = tmp_path / "killed.h5"
     env = dict(os.environ, PYTHONUNBUFFERED="1")

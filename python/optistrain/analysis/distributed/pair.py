@@ -1,5 +1,5 @@
 """The client side of :func:`optistrain.match` on a Dask cluster, for pairs too large for one
-machine's time (100 Mpx and more): the CSM full search in tiles of the point grid, each task given
+machine's time (100 Mpx and more): the CSM full search in tiles of the point grid, each task sent
 crops of the two images that cover its blocks and search windows, never the whole images.
 
 The result equals ``core.match_grid`` (or ``core.match_points`` with search centres) on the whole
@@ -7,9 +7,17 @@ images bit for bit: every point's search reads only pixels inside its crop or ou
 (where the crop's edge is the image's), positions are integers, and a grid tile subtracts the whole
 grid's grey offset (``core.grid_grey_offset``). Everything else of ``match`` (prefilter,
 undistortion, brightness map, IC-GN refinement, outliers, smoothing) runs on the client.
+
+The crops travel inside their tasks rather than scattered: a task then holds all it needs, so
+when a worker dies Dask runs its tasks again elsewhere (scattered data would be lost with it,
+and cannot be recomputed). Tiles are made small enough that a task stays well under Dask's
+large-task warning, and only a few tasks per worker thread are in flight, which bounds the memory
+the crops take on the scheduler and the workers.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -17,11 +25,15 @@ from ...native import core, struct_fields
 from .pair_tasks import csm_tile
 from .tiles import default_tiles, grid_tiles
 
-__all__ = ["CROP_MARGIN", "match_in_tiles"]
+__all__ = ["CROP_MARGIN", "MAX_TASK_BYTES", "match_in_tiles"]
 
 # Pixels a crop extends beyond its blocks' search windows: the image-shift refinement resamples
 # a block (+1 px border, 4-tap Keys kernel) at up to about 2 px from the integer peak.
 CROP_MARGIN = 16
+
+# Bytes of crops per task at most (about: the crops overlap by their search margins); Dask warns
+# from 10 MB.
+MAX_TASK_BYTES = 6_000_000
 
 # Tasks in flight per worker thread: enough to keep workers busy while the next crops are cut and
 # sent, few enough to bound the memory the crops hold.
@@ -48,7 +60,8 @@ def match_in_tiles(client, ref: np.ndarray, cur: np.ndarray, centres: np.ndarray
         With the pair's brightness map and texture threshold.
     search_centres : (n, 2) int32, optional
     tiles : int, optional
-        Number of tiles (default: 4 per worker thread).
+        Number of tiles (default: 4 per worker thread); raised where needed to keep each task's
+        crops under :data:`MAX_TASK_BYTES`.
     """
     from distributed import as_completed  # optional dependency: only with a client
 
@@ -61,7 +74,8 @@ def match_in_tiles(client, ref: np.ndarray, cur: np.ndarray, centres: np.ndarray
         grey = core.grid_grey_offset(ref, int(origins[0, 0]), int(origins[0, 1]), step, rows, cols, block)
     fields = struct_fields(settings)
     u, score, status = np.empty((n, 2)), np.empty(n), np.empty(n, dtype=np.uint8)
-    rectangles = grid_tiles(rows, cols, tiles or default_tiles(client, n))
+    smallest = math.ceil((ref.nbytes + cur.nbytes) / MAX_TASK_BYTES)
+    rectangles = grid_tiles(rows, cols, max(tiles or default_tiles(client, n), smallest))
     window = IN_FLIGHT_PER_THREAD * max(1, sum(client.nthreads().values()))
 
     def submit(k: int):
@@ -69,9 +83,7 @@ def match_in_tiles(client, ref: np.ndarray, cur: np.ndarray, centres: np.ndarray
         index = (np.arange(r.start, r.stop)[:, None] * cols + np.arange(c.start, c.stop)[None, :]).ravel()
         (x0, y0), (x1, y1) = _crop(ref.shape, origins[index], block, search,
                                    None if search_centres is None else search_centres[index])
-        # one object, so that both crops land on the same worker
-        [crops] = client.scatter([[np.ascontiguousarray(ref[y0:y1, x0:x1]), np.ascontiguousarray(cur[y0:y1, x0:x1])]],
-                                 hash=False)
+        crops = [np.ascontiguousarray(ref[y0:y1, x0:x1]), np.ascontiguousarray(cur[y0:y1, x0:x1])]
         part = None if active is None else np.ascontiguousarray(active[index])
         if search_centres is None:
             geometry = dict(kind="grid", x0=int(origins[index[0], 0] - x0), y0=int(origins[index[0], 1] - y0),
@@ -80,17 +92,14 @@ def match_in_tiles(client, ref: np.ndarray, cur: np.ndarray, centres: np.ndarray
             geometry = dict(kind="points", centres=np.ascontiguousarray(centres[index] - (x0, y0)),
                             search_centres=np.ascontiguousarray(search_centres[index]), active=part)
         future = client.submit(csm_tile, crops, geometry, fields, grey, pure=False, retries=RETRIES)
-        tile_of[future.key] = (k, index)
+        tile_of[future.key] = index
         return future
 
-    tile_of: dict[str, tuple[int, np.ndarray]] = {}
+    tile_of: dict[str, np.ndarray] = {}
     queue = list(range(len(rectangles)))
     running = as_completed([submit(queue.pop(0)) for _ in range(min(window, len(queue)))])
     for future in running:
-        k, index = tile_of.pop(future.key)
-        if future.cancelled():  # its crops were on a worker that died: scattered data cannot be recomputed
-            running.add(submit(k))
-            continue
+        index = tile_of.pop(future.key)
         u[index], score[index], status[index] = future.result()
         if queue:
             running.add(submit(queue.pop(0)))
