@@ -17,6 +17,8 @@ CPU time of the client process and of the worker processes (psutil), and the clu
 split per frame from ``Track.timing``. Every run's displacements are compared with the first
 local run's (they must be identical: the check is part of the benchmark).
 
+The raw records of every run go to bench/results/cluster.json.
+
 Usage: ``python bench/bench_cluster.py [--repeats 3] [--frames 10] [--shape 4000 6000]``
 """
 
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
 import platform
 import statistics
@@ -136,11 +139,22 @@ def write_report(args, records: dict, uptime_before: str, uptime_after: str) -> 
                      f"{median(rs, 'worker_cpu'):.1f} | {tiles:.0f} |")
     speedup = wall["cluster 1x1"] / wall["cluster 2x1"]
     overhead = wall["cluster 2x1"] / wall["local x2"] - 1
+    threads_gain = wall["local x1"] / wall["local x2"]
+    cpu = {name: median(rs, "client_cpu") + median(rs, "worker_cpu") for name, rs in records.items()}
     lines += [
         "",
-        f"* Speed-up of 2 workers over 1 (x 1 thread): **{speedup:.2f}** (target >= 1.7).",
-        f"* Cluster of 2 workers against the local run with threads=2: **{100 * overhead:+.0f} %** (target <= 15 %).",
-        f"* Local threads=2 against threads=1: {wall['local x1'] / wall['local x2']:.2f}.",
+        f"* Speed-up of 2 workers over 1 (x 1 thread), wall: **{speedup:.2f}** (target >= 1.7).",
+        f"* Cluster of 2 workers against the local run with threads=2, wall: **{100 * overhead:+.0f} %** "
+        f"(target <= 15 %); CPU (client, scheduler and workers against the local process): "
+        f"**{100 * (cpu['cluster 2x1'] / cpu['local x2'] - 1):+.0f} %**.",
+        f"* Local threads=2 against threads=1, wall: {threads_gain:.2f}.",
+    ]
+    if threads_gain < 1.5:
+        lines.append(f"* These runs got about {threads_gain:.1f} cores' worth of CPU from the shared machine (the gain "
+                     "of a second thread): a second worker can gain no more than that here, so the wall-time ratios "
+                     "say little about scaling. What holds is the CPU accounting, the split below and the projection "
+                     "built from them.")
+    lines += [
         "",
         "## Where a cluster frame's time goes (medians, seconds per frame)",
         "",
@@ -193,6 +207,7 @@ def write_report(args, records: dict, uptime_before: str, uptime_after: str) -> 
     lines += ["", f"Limit (N -> infinity): {client + transfer:.2f} s/frame, a speed-up of "
               f"{t1 / max(client + transfer, 1e-9):.0f}.", ""]
     Path(args.out).write_text("\n".join(lines))
+    Path(args.out).with_suffix(".json").write_text(json.dumps(records, indent=1))
     print("\n".join(lines))
 
 
