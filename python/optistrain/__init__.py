@@ -10,8 +10,8 @@ The package is layered; a module imports only from its own layer or those below
  0    settings     the settings model (pure Python); ``native``, the only importer of ``_core``
  1    data         result containers: status codes, :class:`Field`, :class:`Track`
  2    io           image files and grey levels, frame sources, the results file, export
- 3    analysis     matching, refinement, tracking, strain, gauges, calibration
- 4    app          run configurations, the command line, reports, plots, the demo
+ 3    analysis     matching, refinement, tracking, strain, gauges, calibration; tiles on a Dask cluster
+ 4    app          run configurations, the command line, many runs on a cluster, reports, plots, the demo
 ====  ===========  =========================================================================
 
 ``optistrain.synthetic`` (the test-image generator) is imported only when used.
@@ -30,11 +30,12 @@ from .analysis.gauges import Gauges, extensometer, strain_gauge
 from .analysis.matching import match, similarity_map
 from .analysis.strain import StrainField, strain
 from .analysis.tracking.sequence import track
+from .app.run_many import run_many
 
 __all__ = [
     "Calibration", "Field", "FrameError", "Gauges", "Settings", "SettingsError", "Status", "StrainField", "Track",
-    "__version__", "calibrate", "extensometer", "filters", "grid", "load", "match", "read_frames", "similarity_map",
-    "strain", "strain_gauge", "synthetic", "track",
+    "__version__", "calibrate", "extensometer", "filters", "grid", "load", "match", "read_frames", "run_many",
+    "similarity_map", "strain", "strain_gauge", "synthetic", "track",
 ]
 
 

@@ -24,8 +24,8 @@ from ..io.results_file import load, read_attr, write_derived
 from ..settings import OPTION
 from .run_config import RUN_CONFIG_ATTR, ConfigError, resolve, settings_of, stored_config
 
-__all__ = ["RunData", "gauge_set", "load_calibration", "load_run", "parse_load", "read_gauges", "read_load",
-           "roi_mask", "run", "stored_frames"]
+__all__ = ["RunData", "check_out", "gauge_set", "load_calibration", "load_run", "parse_load", "read_gauges",
+           "read_load", "roi_mask", "run", "stored_frames"]
 
 
 def roi_mask(roi, shape: tuple[int, int]) -> np.ndarray | None:
@@ -67,21 +67,32 @@ def load_calibration(cfg: dict):
     return None
 
 
-def run(cfg: dict, *, resume: bool = False, overwrite: bool = False, progress: bool = True):
+def check_out(out: Path, resume: bool, overwrite: bool) -> None:
+    """Refuse what cannot be right about the results path before the first frame (ConfigError): a
+    folder, an existing file without resume or overwrite, resume with overwrite."""
+    if resume and overwrite:
+        raise ConfigError("--resume and --overwrite exclude each other: --resume continues the run stored in the "
+                          "results file, --overwrite replaces it; give one")
+    if out.is_dir():
+        raise ConfigError(f"out: {out} is a folder; give the path of a results file (e.g. {out / 'results.h5'})")
+    if out.exists() and not resume and not overwrite:
+        raise ConfigError(f"out: {out} exists; use --resume to continue it or --overwrite to replace it")
+
+
+def run(cfg: dict, *, resume: bool = False, overwrite: bool = False, progress: bool = True, client=None,
+        tiles: int | None = None, threads: int | None = None, callback=None):
     """Track the frames of a resolved configuration into its results file (``cfg["out"]``), which
     carries the configuration from its creation on (root attribute ``run_config``), then store the
     strain and gauge readings in it. Returns the :class:`~optistrain.Track` (pixels).
 
     Everything that can be checked before the first frame is: the images, the calibration file,
-    the ROI, the load CSV, the output path (a folder, an existing file without `resume` or
-    `overwrite`, `resume` with `overwrite`), and on resume the stored configuration.
+    the ROI, the load CSV, the output path (:func:`check_out`), and on resume the stored
+    configuration. `client` and `tiles` spread each frame's points over a Dask cluster (see
+    :func:`optistrain.track`); `threads` overrides the configuration's thread count without
+    changing the stored configuration (results do not depend on it); `callback` is track's.
     """
-    if resume and overwrite:
-        raise ConfigError("--resume and --overwrite exclude each other: --resume continues the run stored in the "
-                          "results file, --overwrite replaces it; give one")
     out = Path(cfg["out"])
-    if out.is_dir():
-        raise ConfigError(f"out: {out} is a folder; give the path of a results file (e.g. {out / 'results.h5'})")
+    check_out(out, resume, overwrite)
     images = cfg["images"]
     if not any(c in os.path.basename(images) for c in "*?[") and not os.path.exists(images):
         raise ConfigError(f"images: no such folder or file: {images}")
@@ -95,19 +106,22 @@ def run(cfg: dict, *, resume: bool = False, overwrite: bool = False, progress: b
     if cfg.get("load"):
         parse_load(cfg["load"], cfg.get("fps") is not None or isinstance(source, Video))
     out.parent.mkdir(parents=True, exist_ok=True)
-    if out.exists() and not resume and not overwrite:
-        raise ConfigError(f"out: {out} exists; use --resume to continue it or --overwrite to replace it")
     if resume and out.exists() and _resumable_frames(out) > 0:
         stored = stored_config(out)
         if stored is not None:
             stored = resolve(stored)  # keys added since it was written take their defaults
-        if stored is not None and stored != cfg:
-            diff = sorted(k for k in set(stored) | set(cfg) if stored.get(k) != cfg.get(k))
+        # the thread count does not change results: a run may be resumed with another
+        diff = [] if stored is None else sorted(k for k in set(stored) | set(cfg)
+                                                if k != "threads" and stored.get(k) != cfg.get(k))
+        if diff:
             raise ConfigError(f"cannot resume {out}: the configuration differs from the stored one in {', '.join(diff)}")
     settings = settings_of(cfg)
-    result = track(source, settings, roi=roi, calibration=calibration, out=str(out), resume=resume,
-                   overwrite=overwrite, progress=progress,
-                   file_attrs={RUN_CONFIG_ATTR: json.dumps(cfg, sort_keys=True)})
+    if threads is not None:
+        settings = settings.replace(threads=threads)
+    # the path, not the source: cluster workers read the frames from it themselves
+    result = track(images, settings, roi=roi, calibration=calibration, out=str(out), resume=resume,
+                   overwrite=overwrite, progress=progress, callback=callback, pattern=cfg["pattern"],
+                   client=client, tiles=tiles, file_attrs={RUN_CONFIG_ATTR: json.dumps(cfg, sort_keys=True)})
     # Strain and gauge readings are stored beside the displacements (groups "strain", "gauges").
     data = load_run(out)
     write_derived(out, data.strain, data.gauges, data.gauge_valid)

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...data.status import Status
-from ...native import core
+from ...native import core, struct_copy
+from ..images import brightness_map
 from ..masks import blocks_touching, match_margin
 from ..refinement import refine_icgn
 
@@ -36,14 +37,21 @@ class PointRequest:
         window and fit margin) touches one is ``outside``, whatever window it is searched with.
     block : int
         Block side, px (needed with `frame_mask`).
+    normalize : bool
+        Map the image's grey levels onto the base's first (:func:`~optistrain.analysis.images.brightness_map`,
+        over `roi`): computed where both images are, so a cluster worker computes it itself.
+    roi : (H, W) bool ndarray or None
+        Region of interest of the brightness map (None: the whole image).
     """
 
     centres: np.ndarray
-    search_centres: np.ndarray
+    search_centres: np.ndarray | None
     active: np.ndarray | None
     seed_gradient: np.ndarray | None = None
     frame_mask: np.ndarray | None = None
     block: int = 0
+    normalize: bool = False
+    roi: np.ndarray | None = None
 
 
 @dataclass
@@ -59,21 +67,27 @@ class PointResult:
 
 
 def measure_points(base_image: np.ndarray, image: np.ndarray, request: PointRequest,
-                   match_settings: core.MatchSettings, refine_settings: core.RefineSettings | None) -> PointResult:
+                   match_settings: core.MatchSettings, refine_settings: core.RefineSettings | None,
+                   spline: core.BSplineImage | None = None) -> PointResult:
     """Match every point of `request` against `base_image` in `image` (float32 images), each
     independently of the others.
 
-    `match_settings` carries the frame's brightness map (gain, offset) and texture threshold;
-    `refine_settings` (None: no IC-GN) its texture threshold.
+    `match_settings` carries the frame's texture threshold and, without ``request.normalize``,
+    its brightness map (gain, offset; with it they are computed here, on a copy); `refine_settings`
+    (None: no IC-GN) its texture threshold. `spline` is `image`'s B-spline when already prepared.
     """
+    if request.normalize:
+        gain, offset = brightness_map(base_image, image, request.roi)
+        match_settings = struct_copy(match_settings, gain=gain, offset=offset)
     d, score, status = core.match_points(base_image, image, request.centres, request.search_centres, request.active,
                                          match_settings)
     if request.frame_mask is not None:  # a candidate block could hold masked pixels: no measurement
-        hit = blocks_touching(request.frame_mask, request.centres + request.search_centres, request.block,
+        around = request.centres if request.search_centres is None else request.centres + request.search_centres
+        hit = blocks_touching(request.frame_mask, around, request.block,
                               match_settings.search + match_margin(match_settings.fit_window))
         status[hit & (status != int(Status.outside))] = int(Status.outside)
     if refine_settings is None:
         return PointResult(d, score, status)
-    gradient, _, _, _ = refine_icgn(base_image, image, request.centres, d, status, refine_settings,
-                                    gradient=request.seed_gradient)
+    gradient, _, _, _ = refine_icgn(base_image, image if spline is None else spline, request.centres, d, status,
+                                    refine_settings, gradient=request.seed_gradient)
     return PointResult(d, score, status, gradient, status == int(Status.ok))

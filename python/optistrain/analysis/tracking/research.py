@@ -48,7 +48,7 @@ import numpy as np
 from scipy import ndimage
 
 from ...data.status import Status, is_valid
-from ...native import struct_with
+from ...native import struct_copy
 from .fill import fill_lost
 from .point_matching import PointRequest, PointResult
 
@@ -184,10 +184,10 @@ class _Research:
         sub = PointRequest(np.ascontiguousarray(req.centres[idx]), np.ascontiguousarray(centres[idx]), None, seed,
                            req.frame_mask, req.block)
         serial = idx.size * (2 * search + 1) ** 2 < SERIAL_WORK
-        settings = struct_with(self.settings, search=int(search), **({"threads": 1} if serial else {}))
+        settings = struct_copy(self.settings, search=int(search), **({"threads": 1} if serial else {}))
         refine = self.refine
         if serial and refine is not None:
-            refine = struct_with(refine, threads=1)
+            refine = struct_copy(refine, threads=1)
         again = self.measure(self.base_image, self.image, sub, settings, refine)
         found = again.status == int(Status.ok)
         take = idx[found]

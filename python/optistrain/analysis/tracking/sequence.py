@@ -37,7 +37,9 @@ from ...settings import SEARCH_TRACK, Settings, with_overrides
 from ...settings.docs import options_section
 from ...version import __version__
 from ..grid import block_grid, inside_roi
-from ..images import as_image, as_roi, prefilter as gaussian_prefilter
+from ..distributed.cluster_tracking import ClusterFrames
+from ..distributed.tiles import check_tiles
+from ..images import as_roi, prepare_frame
 from ..masks import filled, mask_of, prepare_mask
 from ..matching import resolved_geometry, settings_record
 from ..refinement import refine_struct_for
@@ -90,7 +92,7 @@ def _calibration_scale(calibration, shape, source) -> float:
 
 def track(frames, settings: Settings | None = None, *, roi=None, calibration=None, out=None, resume: bool = False,
           overwrite: bool = False, progress: bool = True, callback: Callable | None = None, pattern: str | None = None,
-          file_attrs: dict | None = None, **options) -> Track:
+          file_attrs: dict | None = None, client=None, tiles: int | None = None, **options) -> Track:
     """Follow the points of a block grid on frame 0 through a sequence (Lagrangian tracking).
 
     Parameters
@@ -133,6 +135,15 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     file_attrs : dict of str, optional
         Further root attributes of the results file, written when it is created (and on resume),
         e.g. the run configuration of ``optistrain run``: a killed run's file carries them too.
+    client : distributed.Client, optional
+        Measure each frame's points on this Dask cluster, in `tiles` contiguous blocks of points
+        (:mod:`optistrain.analysis.distributed`): same results as without it, bit for bit, for
+        every option (each point's matching is independent of the others; what couples them
+        stays here). Frames given as a folder, glob or TIFF stack are read by the workers
+        themselves (the path must be the same on every machine); other frames are read here and
+        scattered once each.
+    tiles : int, optional
+        Tiles per frame with `client` (default: 4 per worker thread).
     **options
         Any option of the ``match``, ``refine`` and ``track`` sections of the settings model, and
         ``threads`` (listed under Other Parameters). ``search`` is the half-width around each
@@ -178,6 +189,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     """
     s = track_settings(settings, options)
     m, threads = s.match, s.run.threads
+    check_tiles(tiles, client)
     if resume and out is None:
         raise ValueError("resume=True needs out= (the results file to continue)")
     if resume and overwrite:
@@ -186,17 +198,33 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     if out is not None and not resume and not overwrite and results.exists(out):
         raise FileExistsError(f"{out} exists; pass overwrite=True to replace it or resume=True to continue it")
     source = read_frames(frames, pattern)
+    original = source  # a cluster replaces `source` by references to frames the workers hold
+
+    def digest(index: int, frame) -> str | None:
+        """SHA-256 of frame `index` (stored at creation, compared on resume), from its pixels here."""
+        if isinstance(frame, np.ndarray):
+            return frame_digest(frame)
+        return frame_digest(original.read(index)) if original.seekable else None
     length = source.length()
 
     def prepare(frame, what: str) -> tuple[np.ndarray, np.ndarray | None]:
         """The frame as the core matches it, and its masked pixels (None: none)."""
         mask = mask_of(frame)
         frame = filled(frame, what)
-        if calibration is not None:
-            frame = calibration.undistort(frame)
-        return gaussian_prefilter(as_image(frame, what), m.prefilter), prepare_mask(mask, calibration, m.prefilter)
+        return prepare_frame(frame, calibration, m.prefilter, what), prepare_mask(mask, calibration, m.prefilter)
 
     timing = {"read": 0.0, "match": 0.0, "write": 0.0, "researched": 0}
+    cluster = None
+    if client is not None:  # frames become references to images the workers read or were sent
+        cluster = ClusterFrames(client, frames, pattern, source, calibration, m.prefilter, tiles=tiles, timing=timing)
+        source = cluster.source
+
+        def prepare(frame, what: str):
+            if mask_of(frame) is not None:
+                raise ValueError(f"{what}: masked frames cannot be tracked on a cluster (their masks stay on the "
+                                 "client); track them without client=")
+            return cluster.prepare(frame, what), None
+
     previous = _stored_run(out) if (resume and results.exists(out)) else None
     if previous is not None and len(previous) == 0:
         previous = None  # killed before frame 0 was stored: start again, in its place
@@ -212,7 +240,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         if first is None:
             raise ValueError("the sequence has no frames")
         _, name0, stamp0, frame0 = first
-        digest0 = frame_digest(frame0)
+        digest0 = digest(0, frame0)
         image0, mask0 = prepare(frame0, f"frame 0 ({name0})")
         shape = image0.shape
     else:
@@ -227,13 +255,13 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         base_image = digest0 = None
         if source.seekable:
             base_image = source.read(base_index)
-            digest0 = frame_digest(source.read(0))
+            digest0 = digest(0, source.read(0))
             iterator = source.iter_from(start)
         else:
             iterator = source.iter_from(0)
             for index, name, stamp, frame in iterator:
                 if index == 0:
-                    digest0 = frame_digest(frame)
+                    digest0 = digest(0, frame)
                 if index == base_index:
                     base_image = frame
                 if index >= start - 1:
@@ -241,7 +269,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
             if base_image is None:
                 raise FrameError(start, f"frame {start}", "the sequence ends before the stored run's last frame")
         stored0 = results.read_attr(out, results.FRAME0_ATTR)
-        if stored0 is not None and stored0 != digest0:
+        if stored0 is not None and digest0 is not None and stored0 != digest0:
             raise ValueError(f"cannot resume {out}: frame 0 differs from the stored run's (SHA-256 {digest0[:12]}..., "
                              f"stored {str(stored0)[:12]}...): these are not the frames the run was started on")
         base_image, base_mask = prepare(base_image, f"frame {base_index} (base)")
@@ -257,7 +285,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     active = np.ones(len(points), bool) if roi is None else inside_roi(points, roi).astype(bool)
     rsettings = refine_struct_for(s.refine, block, threads) if refining else None  # min_std: per base image
     tracker = Tracker(points, grid_shape, active, s, block, policy_for(s.track), 1.0 if scale is None else scale,
-                      core_settings, roi, refine=rsettings)
+                      core_settings, roi, refine=rsettings, **({} if cluster is None else cluster.seams()))
     record["threads_note"] = "results do not depend on the thread count"
     record["calibration"] = None if calibration is None else calibration.to_dict()
 
@@ -302,7 +330,8 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         clock = time.perf_counter()
         attrs = dict(file_attrs or {})
         if previous is None:
-            attrs[results.FRAME0_ATTR] = digest0
+            if digest0 is not None:
+                attrs[results.FRAME0_ATTR] = digest0
             writer = results.Writer.create(out, points=points, grid_shape=grid_shape, image_shape=shape,
                                            active=active, settings=record, scale=scale,
                                            source=source.description, version=__version__,
@@ -357,7 +386,11 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
                 timing["read"] += time.perf_counter() - clock
                 clock = time.perf_counter()
                 base_index = tracker.state.base_index
-                u, score, status, upd, grad = tracker.step(index, image, mask)
+                try:
+                    u, score, status, upd, grad = tracker.step(index, image, mask)
+                except FrameError as err:  # a frame a cluster worker could not read
+                    err.track = build(False)
+                    raise
                 timing["match"] += time.perf_counter() - clock
                 bar.update(1)
                 t = index + 1
@@ -379,6 +412,8 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
             bar.close()
         if writer is not None:
             writer.close()
+        if cluster is not None:
+            cluster.close()
 
 
 def _stored_run(out) -> Track:
