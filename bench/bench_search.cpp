@@ -2,7 +2,10 @@
 // is the time per block):
 //   BM_CrossCorrelate  match::cross_correlate: the raw n x n template x (2s+1)^2 candidates kernel;
 //   BM_CsmEvaluate     match::CsmSurface::evaluate: the whole CSM surface of one block (template
-//                      statistics, area copy, box sums, the correlation, the CSM values).
+//                      statistics, area copy, box sums, the correlation, the CSM values);
+//   BM_MatchGrid       match::match_grid on one thread: the shared-cell full search with the
+//                      sub-pixel fit, a 256 x 256 pair, blocks on a grid of step n / 2 (Time is
+//                      per grid; items_per_second counts blocks).
 // Arguments: block side n = 16/32/64, search half-width s = 8/16.
 // Counters (over the wall-clock time of the timed loop): GFLOP/s of the correlation (2 n^2 (2s+1)^2 useful flops per block: one multiply and
 // one add per template pixel and candidate; the evaluate() row counts the same flops, so its
@@ -12,7 +15,9 @@
 // The assumption is printed on stderr and stored in the context (--benchmark_format=json).
 #include <benchmark/benchmark.h>
 
+#include <algorithm>
 #include <chrono>
+#include <cstdint>
 #include <cstdio>
 #include <fstream>
 #include <random>
@@ -22,6 +27,8 @@
 #include "optistrain/image_view.hpp"
 #include "optistrain/match/correlate.hpp"
 #include "optistrain/match/csm.hpp"
+#include "optistrain/match/match_grid.hpp"
+#include "optistrain/match/settings.hpp"
 
 namespace {
 
@@ -132,8 +139,33 @@ void BM_CsmEvaluate(benchmark::State& state) {
   set_counters(state, clock.seconds(), n, 2 * s + 1);
 }
 
+// The shared-cell full search over a whole grid, one thread; reported per block.
+void BM_MatchGrid(benchmark::State& state) {
+  const int n = static_cast<int>(state.range(0)), s = static_cast<int>(state.range(1));
+  constexpr int kSide = 256;
+  const auto ref_px = random_floats(kSide * kSide, 5, 0.f, 255.f);
+  std::vector<float> cur_px(ref_px.size());
+  for (int y = 0; y < kSide; ++y)  // cur = ref shifted by (2, 1) px, so every block has a clear peak
+    for (int x = 0; x < kSide; ++x) cur_px[y * kSide + x] = ref_px[std::max(0, y - 1) * kSide + std::max(0, x - 2)];
+  const ImageView ref(ref_px.data(), kSide, kSide), cur(cur_px.data(), kSide, kSide);
+  match::Settings settings;
+  settings.block = n, settings.search = s, settings.threads = 1;
+  const int step = n / 2;
+  const match::BlockGrid grid{0, 0, step, (kSide - n) / step + 1, (kSide - n) / step + 1};
+  const std::size_t count = static_cast<std::size_t>(grid.rows) * grid.cols;
+  std::vector<double> u(2 * count), score(count);
+  std::vector<std::uint8_t> status(count);
+  for (auto _ : state) {
+    match::match_grid(ref, cur, grid, nullptr, settings, match::PointResults{u.data(), score.data(), status.data()});
+    benchmark::DoNotOptimize(u.data());
+    benchmark::ClobberMemory();
+  }
+  state.SetItemsProcessed(state.iterations() * static_cast<std::int64_t>(count));
+}
+
 BENCHMARK(BM_CrossCorrelate)->ArgNames({"block", "search"})->ArgsProduct({{16, 32, 64}, {8, 16}});
 BENCHMARK(BM_CsmEvaluate)->ArgNames({"block", "search"})->ArgsProduct({{16, 32, 64}, {8, 16}});
+BENCHMARK(BM_MatchGrid)->ArgNames({"block", "search"})->ArgsProduct({{16, 32}, {8}})->Unit(benchmark::kMillisecond);
 
 std::string describe_peak() {
   const Peak& p = peak();
