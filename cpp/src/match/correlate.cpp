@@ -7,6 +7,8 @@
 
 #include <cstring>
 
+#include "clones.hpp"
+
 namespace optistrain::match {
 namespace {
 
@@ -78,9 +80,7 @@ OPTISTRAIN_INLINE void correlate_one_row(const float* tmpl, int n, const float* 
 
 }  // namespace
 
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
-__attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
-#endif
+OPTISTRAIN_CLONES
 void cross_correlate(const float* tmpl, int n, const float* area, std::ptrdiff_t stride, int dx_count,
                      int dy_count, float* out) {
   const int groups = (dx_count + kCorrelateLanes - 1) / kCorrelateLanes;

@@ -10,6 +10,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "clones.hpp"
 #include "optistrain/match/correlate.hpp"
 
 namespace optistrain::match {
@@ -19,9 +20,7 @@ namespace {
 // to AVX-512/AVX2 clones in a portable build). With m = mean(a) - c0:
 //   S_tb = raw - m sum b'',  V_b = sum b''^2 - (sum b'')^2 / n,
 //   sum (a - b)^2 = sum (a - c0 - b'')^2 = S_tt + n m^2 - 2 raw + sum b''^2   (= a_sq - 2 raw + q).
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
-__attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
-#endif
+OPTISTRAIN_CLONES
 void csm_from_sums(const double* raw, const double* box_s, const double* box_q, std::size_t cells, double m,
                    double a_sq, double s_tt, double inv_nn, double k, double* out) {
   const double floor_b = 1e-12 * s_tt;

@@ -19,6 +19,8 @@
 #include <cmath>
 #include <vector>
 
+#include "clones.hpp"
+
 namespace optistrain::refine {
 
 namespace {
@@ -293,7 +295,6 @@ inline __attribute__((always_inline)) bool sample_affine_impl(const BSplineImage
 }
 
 // The hot loops, compiled for AVX-512, AVX2 and the baseline and dispatched at run time.
-#define OPTISTRAIN_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
 OPTISTRAIN_CLONES double prepare6(const ImageView& ref, const Subset& q, double* ft, double* J, double* H,
                                   double* sJ, double* sJf) {
   const std::size_t n = static_cast<std::size_t>(q.N) * q.N;
@@ -312,7 +313,6 @@ OPTISTRAIN_CLONES bool sample12(const BSplineImage& cur, const Subset& q, const 
                                 const double* J, double* sums) {
   return sample_impl<12>(cur, q, w, ft, J, sums);
 }
-#undef OPTISTRAIN_CLONES
 
 template <int P>
 Outcome refine_one(const ImageView& ref, const BSplineImage& cur, double cx, double cy, const double* seed,
