@@ -1,6 +1,7 @@
 # The core: a static library with no Python in it, linked by the extension, the C++ tests and benchmarks.
 add_library(optistrain_core STATIC
   src/match/correlate.cpp
+  src/match/settings.cpp
   src/match/csm.cpp
   src/match/subpixel.cpp
   src/match/match_points.cpp

@@ -1,4 +1,6 @@
 // Bindings of two-image matching: settings, full search, propagation, CSM surfaces.
+#include <cmath>
+
 #include "common.hpp"
 #include "optistrain/match/csm.hpp"
 #include "optistrain/match/match_grid.hpp"
@@ -8,13 +10,6 @@
 namespace optistrain::bindings {
 
 namespace {
-
-const std::uint8_t* optional_mask(const py::object& obj, std::size_t n) {
-  if (obj.is_none()) return nullptr;
-  auto a = obj.cast<carray<std::uint8_t>>();  // the caller passes uint8, so no copy is made
-  require(a.ndim() == 1 && static_cast<std::size_t>(a.shape(0)) == n, "active must be a (n,) uint8 array");
-  return a.data();
-}
 
 py::tuple allocate_results(std::size_t n, match::PointResults* out) {
   carray<double> u({static_cast<py::ssize_t>(n), py::ssize_t(2)});
@@ -29,15 +24,19 @@ py::tuple match_points(const carray<float>& ref, const carray<float>& cur, const
   const ImageView r = view_of(ref, "ref"), c = view_of(cur, "cur");
   require(centres.ndim() == 2 && centres.shape(1) == 2, "centres must be a (n, 2) float64 array");
   const std::size_t n = static_cast<std::size_t>(centres.shape(0));
+  // Any int32 search centre is safe (the core works in 64 bits and reports `outside` for a window
+  // beyond the image); a float array is refused rather than silently truncated.
   const int* sc = nullptr;
-  carray<int> sc_arr;
   if (!search_centres.is_none()) {
-    sc_arr = search_centres.cast<carray<int>>();
+    require(carray<int>::check_(search_centres), "search_centres must be None or a C-contiguous (n, 2) int32 array");
+    const auto sc_arr = py::reinterpret_borrow<carray<int>>(search_centres);  // the caller's own memory
     require(sc_arr.ndim() == 2 && static_cast<std::size_t>(sc_arr.shape(0)) == n && sc_arr.shape(1) == 2,
             "search_centres must be a (n, 2) int32 array");
     sc = sc_arr.data();
   }
-  const std::uint8_t* act = optional_mask(active, n);
+  match::validate(s);
+  const auto mask = optional_mask(active, n, "active");
+  const std::uint8_t* act = data_or_null(mask);
   match::PointResults out;
   py::tuple result = allocate_results(n, &out);
   {
@@ -50,12 +49,11 @@ py::tuple match_points(const carray<float>& ref, const carray<float>& cur, const
 py::tuple match_grid(const carray<float>& ref, const carray<float>& cur, int x0, int y0, int step, int rows,
                      int cols, const py::object& active, const match::Settings& s) {
   const ImageView r = view_of(ref, "ref"), c = view_of(cur, "cur");
-  require(rows > 0 && cols > 0 && step > 0, "the grid must have rows, cols and step > 0");
-  require(x0 >= 0 && y0 >= 0 && x0 + (cols - 1) * step + s.block <= r.width &&
-              y0 + (rows - 1) * step + s.block <= r.height,
-          "the block grid must lie inside the reference image");
+  match::validate(s);
+  match::validate(match::BlockGrid{x0, y0, step, rows, cols}, r, s.block);
   const std::size_t n = static_cast<std::size_t>(rows) * static_cast<std::size_t>(cols);
-  const std::uint8_t* act = optional_mask(active, n);
+  const auto mask = optional_mask(active, n, "active");
+  const std::uint8_t* act = data_or_null(mask);
   match::PointResults out;
   py::tuple result = allocate_results(n, &out);
   {
@@ -73,7 +71,10 @@ py::tuple match_propagate(const carray<float>& ref, const carray<float>& cur, co
   require(rows > 0 && cols > 0 && centres.ndim() == 2 && static_cast<std::size_t>(centres.shape(0)) == n &&
               centres.shape(1) == 2,
           "centres must be a (rows * cols, 2) float64 array");
-  const std::uint8_t* act = optional_mask(active, n);
+  match::validate(s);
+  match::validate(p);
+  const auto mask = optional_mask(active, n, "active");
+  const std::uint8_t* act = data_or_null(mask);
   match::PointResults out;
   py::tuple result = allocate_results(n, &out);
   std::size_t full = 0;
@@ -87,6 +88,8 @@ py::tuple match_propagate(const carray<float>& ref, const carray<float>& cur, co
 py::tuple csm_surface(const carray<float>& ref, const carray<float>& cur, int x0, int y0, int block, int dx_min,
                       int dx_max, int dy_min, int dy_max, double k, double min_std) {
   const ImageView r = view_of(ref, "ref"), c = view_of(cur, "cur");
+  require(std::isfinite(k) && k >= 0.0, "k must be finite and >= 0");
+  require(std::isfinite(min_std) && min_std >= 0.0, "min_std must be finite and >= 0");
   match::CsmSurface surface;
   Status st;
   {

@@ -26,14 +26,9 @@ py::tuple refine_points(const carray<float>& ref, const refine::BSplineImage& cu
   const std::size_t n = static_cast<std::size_t>(centres.shape(0));
   require(seeds.ndim() == 2 && static_cast<std::size_t>(seeds.shape(0)) == n && seeds.shape(1) == refine::kParams,
           "seeds must be a (n, 12) float64 array");
-  require(s.block >= 3 && s.max_iterations >= 1, "block must be >= 3 and max_iterations >= 1");
-  const std::uint8_t* act = nullptr;
-  carray<std::uint8_t> act_arr;
-  if (!active.is_none()) {
-    act_arr = active.cast<carray<std::uint8_t>>();
-    require(act_arr.ndim() == 1 && static_cast<std::size_t>(act_arr.shape(0)) == n, "active must be a (n,) uint8 array");
-    act = act_arr.data();
-  }
+  refine::validate(s);
+  const auto mask = optional_mask(active, n, "active");
+  const std::uint8_t* act = data_or_null(mask);
   const auto ns = static_cast<py::ssize_t>(n);
   carray<double> params({ns, py::ssize_t(refine::kParams)});
   carray<std::int32_t> iterations(ns);

@@ -77,6 +77,7 @@ void register_strain(py::module_& m) {
         require(order == 1 || order == 2, "order must be 1 (plane) or 2 (quadratic)");
         require(query.ndim() == 2 && query.shape(1) == 2, "query must be a (m, 2) float64 array");
         const py::ssize_t nq = query.shape(0);
+        require(nq < (py::ssize_t(1) << 31), "query must have fewer than 2^31 points");
         carray<double> out({nq, py::ssize_t(2)});
         carray<std::uint8_t> ok(nq);
         {

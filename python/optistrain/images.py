@@ -5,9 +5,32 @@ from __future__ import annotations
 import numpy as np
 
 ACCEPTED_DTYPES = (np.uint8, np.uint16, np.float32, np.float64)
+# float64 grey levels whose largest magnitude lies outside [2^-100, 2^100] are multiplied by a
+# power of two before the float32 conversion (which would overflow to inf or flush to 0).
+_FLOAT32_SAFE = 2.0 ** 100
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
-def as_image(img, name: str = "image") -> np.ndarray:
+def float32_scale(*images) -> float:
+    """The exact power of two by which images are multiplied before their float32 conversion.
+
+    1.0 (no change) unless a float64 image holds grey levels beyond float32's comfortable range
+    (largest magnitude above 2^100, or all below 2^-100); then the power of two that brings the
+    bulk of the grey levels (the 99.9th percentile of their magnitude) to [1, 2). Matching results
+    do not depend on a common grey-level scale (CSM and ZNCC are scale-free), so one scale must
+    serve all images compared with each other: pass them together (or reuse the first frame's).
+    Values still beyond float32 after it (only isolated hot pixels can be) saturate at +-3.4e38.
+    """
+    floats = [img for img in images if isinstance(img, np.ndarray) and img.dtype == np.float64 and img.size]
+    peak = max((float(np.abs(img).max()) for img in floats), default=0.0)
+    if not np.isfinite(peak) or peak == 0.0 or 1.0 / _FLOAT32_SAFE <= peak <= _FLOAT32_SAFE:
+        return 1.0  # every uint8, uint16 and float32 image, and float64 ones float32 holds
+    bulk = max(float(np.percentile(np.abs(img[::4, ::4] if img.ndim == 2 and img.size >= 1_000_000 else img), 99.9))
+               for img in floats)
+    return float(np.ldexp(1.0, 1 - np.frexp(bulk if bulk > 0.0 else peak)[1]))
+
+
+def as_image(img, name: str = "image", scale: float | None = None) -> np.ndarray:
     """Return `img` as a C-contiguous float32 2-D array, validating it.
 
     Parameters
@@ -17,6 +40,9 @@ def as_image(img, name: str = "image") -> np.ndarray:
         input is returned as is (no copy).
     name : str
         Name used in error messages.
+    scale : float, optional
+        Power of two the grey levels are multiplied by (:func:`float32_scale`); default that of
+        `img` alone, which is 1.0 for every image that float32 holds.
 
     Raises
     ------
@@ -36,12 +62,18 @@ def as_image(img, name: str = "image") -> np.ndarray:
         raise ValueError(f"{name} is empty (shape {img.shape})")
     if img.dtype.kind == "f" and not np.isfinite(img).all():
         raise ValueError(f"{name} contains NaN or infinite values")
+    scale = float32_scale(img) if scale is None else scale
+    if scale != 1.0:
+        return np.ascontiguousarray(np.clip(img * scale, -_FLOAT32_MAX, _FLOAT32_MAX), dtype=np.float32)
     return np.ascontiguousarray(img, dtype=np.float32)
 
 
-def as_pair(ref, cur) -> tuple[np.ndarray, np.ndarray]:
-    """Validate a reference/current pair: both images valid and of the same shape."""
-    a, b = as_image(ref, "ref"), as_image(cur, "cur")
+def as_pair(ref, cur, scale: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Validate a reference/current pair: both images valid and of the same shape, converted with
+    one grey-level scale (default :func:`float32_scale` of both)."""
+    if scale is None:
+        scale = float32_scale(ref, cur)
+    a, b = as_image(ref, "ref", scale), as_image(cur, "cur", scale)
     if a.shape != b.shape:
         raise ValueError(f"ref and cur must have the same shape, got {a.shape} and {b.shape}")
     return a, b
@@ -77,11 +109,28 @@ def brightness_map(ref: np.ndarray, cur: np.ndarray, roi: np.ndarray | None = No
     c = cur[sub] if roi is None else cur[sub][roi[sub]]
     if r.size == 0:
         raise ValueError("roi selects no pixel")
+    r, c = _without_gross_outliers(r), _without_gross_outliers(c)
     c_mean, c_std = float(c.mean(dtype=np.float64)), float(c.std(dtype=np.float64))
     if not c_std > 0:
         return 1.0, 0.0
     gain = float(r.std(dtype=np.float64)) / c_std
     return gain, float(r.mean(dtype=np.float64)) - gain * c_mean
+
+
+def _without_gross_outliers(x: np.ndarray) -> np.ndarray:
+    """The grey levels of `x` without gross outliers (hot or dead pixels): those more than 100
+    times the 1-99 % range outside it. A normal image loses none (its statistics stay exactly
+    those of all pixels, and (max - min) <= 50 std is checked first, cheaply); one hot pixel of
+    1e30 can no longer set the global map (it would make gain ~1e-27 and flatten every block)."""
+    x = np.ravel(x)
+    if x.size < 2 or float(x.max()) - float(x.min()) <= 50.0 * float(x.std(dtype=np.float64)):
+        return x
+    lo, hi = np.percentile(x, [1, 99])
+    width = float(hi - lo)
+    if not width > 0:
+        return x
+    keep = (x >= lo - 100.0 * width) & (x <= hi + 100.0 * width)
+    return x if keep.all() else x[keep]
 
 
 def prefilter(img: np.ndarray, sigma: float) -> np.ndarray:

@@ -12,7 +12,7 @@ from . import _core
 from .field import Field
 from .filters import replace_outliers_arrays
 from .grid import block_grid, default_block, inside_roi
-from .images import as_pair, as_roi, brightness_map, prefilter as gaussian_prefilter
+from .images import as_pair, as_roi, brightness_map, float32_scale, prefilter as gaussian_prefilter
 
 SUBPIXEL = {
     "gaussian": _core.Subpixel.gaussian_lm,
@@ -27,11 +27,13 @@ SHAPES = {"affine": _core.RefineShape.affine, "quadratic": _core.RefineShape.qua
 _REFINABLE = (int(_core.Status.ok), int(_core.Status.fit_failed))
 
 
-def _positive_int(name: str, value, minimum: int = 1) -> int:
+def _positive_int(name: str, value, minimum: int = 1, maximum: int = 2**31 - 1) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
     if value < minimum:
         raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    if value > maximum:  # the core's ints are 32-bit; callers pass tighter limits (block <= image side)
+        raise ValueError(f"{name} must be <= {maximum}, got {value}")
     return int(value)
 
 
@@ -270,11 +272,15 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
         Points, displacements (pixels), CSM scores and status codes; with ``refine="icgn"`` also
         the displacement gradient (n, 2, 2), IC-GN iterations and ZNCC per point.
     """
-    ref, cur = as_pair(ref, cur)
+    grey_scale = float32_scale(ref, cur)  # 1.0 unless float64 grey levels exceed float32's range
+    ref, cur = as_pair(ref, cur, grey_scale)
     if calibration is not None:
         ref, cur = as_pair(calibration.undistort(ref), calibration.undistort(cur))
     ref, cur = gaussian_prefilter(ref, prefilter), gaussian_prefilter(cur, prefilter)
-    block = default_block(ref.shape) if block is None else _positive_int("block", block, 3)
+    if min_std is not None:
+        min_std = _finite("min_std", min_std, 0.0) * grey_scale
+    block = (default_block(ref.shape) if block is None
+             else _positive_int("block", block, 3, maximum=min(ref.shape)))
     step = max(1, block // 2) if step is None else _positive_int("step", step)
     settings = _settings(ref, block, search, k, subpixel, fit_window, shift_iterations, min_std, min_score,
                          threads)
@@ -303,8 +309,11 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
     elif strategy == "full":
         if search_centres is not None:
             search_centres = np.asarray(search_centres, dtype=np.float64)
-            if search_centres.shape != centres.shape or not np.isfinite(search_centres).all():
-                raise ValueError(f"search_centres must be a finite ({len(centres)}, 2) array")
+            limit = max(ref.shape)  # a window centred farther than the image size finds nothing
+            if (search_centres.shape != centres.shape or not np.isfinite(search_centres).all()
+                    or np.abs(search_centres).max(initial=0.0) > limit):
+                raise ValueError(f"search_centres must be a finite ({len(centres)}, 2) array with |values| <= "
+                                 f"{limit} px (the image size)")
             search_centres = np.ascontiguousarray(np.rint(search_centres), dtype=np.int32)
         u, score, status = _core.match_points(ref, cur, centres, search_centres, active, settings)
     else:
@@ -330,7 +339,7 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
 
     record = dict(block=block, step=step, search=int(search), k=float(k), subpixel=subpixel,
                   fit_window=int(fit_window), shift_iterations=int(shift_iterations), normalize=bool(normalize),
-                  strategy=strategy, outliers=outliers, smooth=smooth, min_std=settings.min_std, min_score=float(min_score), roi=roi is not None, refine=refine,
+                  strategy=strategy, outliers=outliers, smooth=smooth, min_std=settings.min_std / grey_scale, min_score=float(min_score), roi=roi is not None, refine=refine,
                   prefilter=float(prefilter), calibration=None if calibration is None else calibration.to_dict())
     if refine is not None:
         record.update(shape=shape, refine_tolerance=rsettings.tolerance, max_iterations=rsettings.max_iterations,
@@ -362,8 +371,9 @@ def similarity_map(ref, cur, point, block: int = 32, search: int = 8, *, k: floa
         `cur` are NaN (they have no value); a textureless or outside reference block raises.
     """
     ref, cur = as_pair(ref, cur)
-    block = _positive_int("block", block, 3)
-    search = _positive_int("search", search, 0)
+    block = _positive_int("block", block, 3, maximum=min(ref.shape))
+    # the map has (2 search + 1)^2 entries; beyond the image size they would all be NaN
+    search = _positive_int("search", search, 0, maximum=max(ref.shape))
     x, y = (float(v) for v in point)
     x0 = int(np.floor(x - (block - 1) / 2 + 0.5))
     y0 = int(np.floor(y - (block - 1) / 2 + 0.5))

@@ -8,6 +8,7 @@ set(OPTISTRAIN_CPP_TESTS
   test_correlate_csm
   test_subpixel
   test_match
+  test_match_grid
   test_filters
   test_refine
 )

@@ -7,6 +7,7 @@
 #include <random>
 #include <vector>
 
+#include "direct_csm.hpp"
 #include "optistrain/image_view.hpp"
 #include "optistrain/match/correlate.hpp"
 #include "optistrain/match/csm.hpp"
@@ -19,13 +20,8 @@ using optistrain::Status;
 using optistrain::match::CsmSurface;
 using optistrain::match::Window;
 
-std::vector<float> random_floats(std::size_t count, unsigned seed, float lo = -1.0f, float hi = 1.0f) {
-  std::mt19937 rng(seed);
-  std::uniform_real_distribution<float> dist(lo, hi);
-  std::vector<float> v(count);
-  for (float& x : v) x = dist(rng);
-  return v;
-}
+using optistrain::testing_helpers::direct_csm;
+using optistrain::testing_helpers::random_floats;
 
 // ---------------------------------------------------------------------------------------------
 // cross_correlate
@@ -69,28 +65,6 @@ TEST(CrossCorrelate, MatchesNaiveTripleLoop) {
 
 // ---------------------------------------------------------------------------------------------
 // CsmSurface
-
-// The CSM of one candidate straight from method.md §3, in double:
-// R = sum(ta tb) / sqrt(sum ta^2 sum tb^2), NMSE = sum (a-b)^2 / sum (a-ma)^2, CSM = R/(1+k NMSE);
-// 0 for a constant candidate (R undefined, reported as no correlation).
-double direct_csm(const ImageView& ref, const ImageView& cur, int x0, int y0, int n, int dx, int dy, double k) {
-  const double nn = double(n) * n;
-  double ma = 0.0, mb = 0.0;
-  for (int r = 0; r < n; ++r)
-    for (int c = 0; c < n; ++c) ma += ref.at(x0 + c, y0 + r), mb += cur.at(x0 + dx + c, y0 + dy + r);
-  ma /= nn, mb /= nn;
-  double sab = 0.0, saa = 0.0, sbb = 0.0, sdd = 0.0;
-  for (int r = 0; r < n; ++r)
-    for (int c = 0; c < n; ++c) {
-      const double a = ref.at(x0 + c, y0 + r), b = cur.at(x0 + dx + c, y0 + dy + r);
-      sab += (a - ma) * (b - mb), saa += (a - ma) * (a - ma), sbb += (b - mb) * (b - mb);
-      sdd += (a - b) * (a - b);
-    }
-  if (sbb <= 1e-12 * saa) return 0.0;
-  const double R = sab / std::sqrt(saa * sbb);
-  const double nmse = sdd / saa;
-  return R / (1.0 + k * nmse);
-}
 
 // A test pair: ref random in [0, 255]; cur = 1.3 * ref shifted by (3, -2) + 5 + noise, so the
 // surface spans both near-peak values (where the NMSE term matters) and uncorrelated ones.
@@ -252,6 +226,138 @@ TEST(CsmSurface, ArgmaxFindsKnownShift) {
   EXPECT_EQ(dx, 3);
   EXPECT_EQ(dy, -2);
   EXPECT_NEAR(v, direct_csm(p.ref_view(), p.cur_view(), 24, 24, 16, 3, -2, 0.2), 1e-5);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Precision and robustness
+
+// 64 px blocks on 16-bit grey levels (0..65535): every value of the surface equals the direct
+// double-precision definition to 1e-5, with and without the NMSE term and with a gain/offset
+// map, for a full-range pattern and for a low-contrast one on a high pedestal (the float32
+// sums are then furthest from their double counterparts).
+TEST(CsmSurface, PrecisionAt64PxBlocksAnd16BitGreyLevels) {
+  const int w = 112, h = 104, n = 64, x0 = 24, y0 = 20;
+  struct Grey { float lo, hi, pedestal_cur; };
+  for (const Grey g : {Grey{0.f, 65535.f, 0.f}, Grey{30000.f, 30200.f, 29000.f}}) {
+    std::vector<float> ref = random_floats(std::size_t(w) * h, 31, g.lo, g.hi);
+    for (float& v : ref) v = std::round(v);  // 16-bit grey levels
+    const std::vector<float> noise = random_floats(std::size_t(w) * h, 32, -0.01f * (g.hi - g.lo), 0.01f * (g.hi - g.lo));
+    std::vector<float> cur(ref.size());
+    for (int y = 0; y < h; ++y)  // cur: ref moved by (-2, 3), 0.9 gain, pedestal, noise; integers, <= 65535
+      for (int x = 0; x < w; ++x) {
+        const int sx = std::min(std::max(x + 2, 0), w - 1), sy = std::min(std::max(y - 3, 0), h - 1);
+        const float v = 0.9f * ref[sy * w + sx] + g.pedestal_cur + noise[y * w + x];
+        cur[y * w + x] = std::round(std::min(std::max(v, 0.0f), 65535.0f));
+      }
+    const ImageView rv(ref.data(), w, h), cv(cur.data(), w, h);
+    CsmSurface s;
+    for (double k : {0.0, 0.2}) {
+      for (double gain : {1.0, 1.1}) {
+        const double offset = gain == 1.0 ? 0.0 : -2500.0;
+        SCOPED_TRACE(testing::Message() << "grey " << g.lo << ".." << g.hi << " k=" << k << " gain=" << gain);
+        ASSERT_EQ(s.evaluate(rv, cv, x0, y0, n, Window{-8, 8, -8, 8}, k, 0.0, gain, offset), Status::ok);
+        for (int dy = -8; dy <= 8; ++dy)
+          for (int dx = -8; dx <= 8; ++dx)
+            ASSERT_NEAR(s.at(dx, dy), direct_csm(rv, cv, x0, y0, n, dx, dy, k, gain, offset), 1e-5)
+                << "dx=" << dx << " dy=" << dy;
+        int px, py;
+        double best;
+        s.argmax(&px, &py, &best);
+        EXPECT_EQ(px, -2);
+        EXPECT_EQ(py, 3);
+      }
+    }
+  }
+}
+
+// CSM is scale-free, and so is its evaluation: both images multiplied by 2^e (e = -120..100, grey
+// levels from ~1e-34 to ~3e32) give the very same values, bit for bit (the block scale is a power
+// of two, so every float operation is the unscaled one times a power of two); a factor 1e10 or
+// 1e-30 (not a power of two, so the inputs themselves round differently) agrees to 1e-5.
+TEST(CsmSurface, ScaleFreeForAnyFiniteGreyLevels) {
+  const Pair p(64, 64, 13);
+  const int n = 16, x0 = 24, y0 = 24;
+  const Window wanted{-6, 6, -6, 6};
+  CsmSurface s;
+  ASSERT_EQ(s.evaluate(p.ref_view(), p.cur_view(), x0, y0, n, wanted, 0.2, 0.0), Status::ok);
+  const std::vector<double> plain = s.values();
+  for (double factor : {0x1p-120, 0x1p-40, 0x1p20, 0x1p100, 1e10, 1e-30}) {
+    SCOPED_TRACE(testing::Message() << "factor " << factor);
+    std::vector<float> ref(p.ref), cur(p.cur);
+    for (float& v : ref) v = static_cast<float>(v * factor);
+    for (float& v : cur) v = static_cast<float>(v * factor);
+    ASSERT_EQ(s.evaluate(ImageView(ref.data(), p.w, p.h), ImageView(cur.data(), p.w, p.h), x0, y0, n, wanted, 0.2,
+                         0.0),
+              Status::ok);
+    const bool exact = std::ilogb(factor) == std::log2(factor);
+    for (std::size_t i = 0; i < plain.size(); ++i) {
+      if (exact)
+        ASSERT_EQ(s.values()[i], plain[i]) << "candidate " << i;
+      else
+        ASSERT_NEAR(s.values()[i], plain[i], 1e-5) << "candidate " << i;
+    }
+  }
+}
+
+// One hot pixel in cur (1e30, or the float32 maximum) changes only the candidates whose block
+// contains it: every other value is bit-identical to the clean image's (the box sums never
+// subtract, so the huge value cannot cancel out of later sums), and none is NaN.
+TEST(CsmSurface, HotPixelChangesOnlyTheCandidatesContainingIt) {
+  const Pair p(80, 80, 17);
+  const int n = 16, x0 = 32, y0 = 30, hx = 33, hy = 46;  // not in the true match (3, -2)
+  const Window wanted{-10, 10, -10, 10};
+  CsmSurface clean;
+  ASSERT_EQ(clean.evaluate(p.ref_view(), p.cur_view(), x0, y0, n, wanted, 0.2, 0.0), Status::ok);
+  for (float hot : {1e30f, 3.4028235e38f, -3.4028235e38f}) {
+    SCOPED_TRACE(testing::Message() << "hot pixel " << hot);
+    std::vector<float> cur(p.cur);
+    cur[hy * p.w + hx] = hot;
+    CsmSurface s;
+    ASSERT_EQ(s.evaluate(p.ref_view(), ImageView(cur.data(), p.w, p.h), x0, y0, n, wanted, 0.2, 0.0), Status::ok);
+    int changed = 0;
+    for (int dy = -10; dy <= 10; ++dy)
+      for (int dx = -10; dx <= 10; ++dx) {
+        const double v = s.at(dx, dy);
+        ASSERT_TRUE(std::isfinite(v) && std::abs(v) <= 1.0) << "dx=" << dx << " dy=" << dy << " " << v;
+        const bool contains = hx >= x0 + dx && hx < x0 + dx + n && hy >= y0 + dy && hy < y0 + dy + n;
+        if (!contains)
+          ASSERT_EQ(v, clean.at(dx, dy)) << "dx=" << dx << " dy=" << dy;
+        else
+          changed += v != clean.at(dx, dy);
+      }
+    EXPECT_GT(changed, 100);  // the hot pixel does drag those candidates' CSM towards 0
+    int px, py;
+    double best;
+    s.argmax(&px, &py, &best);
+    EXPECT_EQ(px, 3);  // the pair's shift still wins
+    EXPECT_EQ(py, -2);
+  }
+}
+
+// Windows far beyond any image are exact in 64 bits and clipped to the image: the int extremes as
+// centre and half-width give `outside` (nothing to evaluate) or the window the image allows.
+TEST(CsmSurface, ExtremeWindowsAreClippedNotOverflowed) {
+  const Pair p(48, 40, 19);
+  const int n = 16, x0 = 10, y0 = 12;
+  constexpr int kMax = 2147483647, kMin = -2147483647 - 1;
+  CsmSurface s;
+  for (int c : {kMax, kMin, kMax - 5, -2147483000})
+    EXPECT_EQ(s.evaluate(p.ref_view(), p.cur_view(), x0, y0, n, Window::around(c, 0, 4), 0.2, 0.0), Status::outside)
+        << "centre " << c;
+  ASSERT_EQ(s.evaluate(p.ref_view(), p.cur_view(), x0, y0, n, Window::around(0, 0, kMax), 0.2, 0.0), Status::ok);
+  EXPECT_EQ(s.window().dx_min, -x0);
+  EXPECT_EQ(s.window().dx_max, 48 - n - x0);
+  EXPECT_EQ(s.window().dy_min, -y0);
+  EXPECT_EQ(s.window().dy_max, 40 - n - y0);
+  EXPECT_EQ(s.values().size(), static_cast<std::size_t>(48 - n + 1) * (40 - n + 1));
+  // Centre (kMax, kMin), half kMax: exactly dx = 0 .. 2 kMax and dy = -2^32 + 1 .. -1, clipped.
+  ASSERT_EQ(s.evaluate(p.ref_view(), p.cur_view(), x0, y0, n, Window::around(kMax, kMin, kMax), 0.2, 0.0), Status::ok);
+  EXPECT_EQ(s.window().dx_min, 0);
+  EXPECT_EQ(s.window().dx_max, 48 - n - x0);
+  EXPECT_EQ(s.window().dy_min, -y0);
+  EXPECT_EQ(s.window().dy_max, -1);
+  EXPECT_EQ(s.evaluate(p.ref_view(), p.cur_view(), kMax - 3, y0, n, Window::around(0, 0, 4), 0.2, 0.0),
+            Status::outside);  // the block itself: x0 + n overflows an int
 }
 
 }  // namespace

@@ -149,8 +149,10 @@ TEST(OutlierFilters, NotEnoughNeighboursOrInvalid) {
 // gaussian_smooth fits a Gaussian-weighted plane around each point, so a linear field is
 // reproduced everywhere: interior, borders, corners and around a hole of invalid points whose
 // (wild) values must not leak in. The invalid points themselves are left untouched.
+// A sigma far beyond the grid (1e12: its radius would overflow an int) is a plane fit over the whole
+// grid, so it too reproduces the linear field.
 TEST(GaussianSmooth, LinearFieldUnchanged) {
-  for (double sigma : {0.7, 1.5, 3.0}) {
+  for (double sigma : {0.7, 1.5, 3.0, 1e12}) {
     SCOPED_TRACE(testing::Message() << "sigma=" << sigma);
     Field f = linear_field(15, 17, 1.0, 1.0);
     for (int r = 6; r <= 8; ++r)

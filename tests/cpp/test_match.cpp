@@ -150,6 +150,76 @@ TEST(BlockOrigin, LatticeAndRejection) {
                std::invalid_argument);
 }
 
+// Search centres at the int extremes (a window whose centre +- half overflowed an int before:
+// the hostile-user SIGSEGV) give `outside` with no undefined behaviour; a half-width of 2^31 - 1
+// searches exactly what the image allows (the window is clipped), and finds the true shift.
+TEST(MatchPoints, ExtremeSearchCentresAndWindows) {
+  const SyntheticPair p(240, 208, 3.0, -2.0, 4);
+  int rows, cols;
+  const std::vector<double> centres = grid(60, 180, 60, 150, 40, &rows, &cols);
+  const std::size_t n = centres.size() / 2;
+  Settings s = base_settings();
+  s.subpixel = Subpixel::none;
+  s.search = 4;
+  constexpr int kMax = 2147483647, kMin = -2147483647 - 1;
+  for (int c : {kMax, kMin, 2147483000, -2147483000, 300000}) {
+    SCOPED_TRACE(testing::Message() << "search centre " << c);
+    const std::vector<int> sc(2 * n, c);
+    const Results r = run_points(p, centres, s, sc.data());
+    for (std::size_t i = 0; i < n; ++i) {
+      EXPECT_EQ(r.status[i], std::uint8_t(Status::outside));
+      EXPECT_EQ(r.score[i], 0.0);
+    }
+  }
+  // Centre and half-width at the limits: the window kMin +- kMax is exactly -2^32 + 1 .. -1, so
+  // every peak found has dx, dy <= -1 (a wrapped int window would have been anything).
+  s.search = kMax;
+  const std::vector<int> sc(2 * n, kMin);
+  Results r = run_points(p, centres, s, sc.data());
+  for (std::size_t i = 0; i < n; ++i) {
+    EXPECT_LE(r.u[2 * i], -1.0) << "point " << i;
+    EXPECT_LE(r.u[2 * i + 1], -1.0) << "point " << i;
+  }
+  r = run_points(p, centres, s);
+  for (std::size_t i = 0; i < n; ++i) {
+    EXPECT_EQ(r.status[i], std::uint8_t(Status::ok)) << "point " << i;
+    EXPECT_EQ(r.u[2 * i], 3.0);
+    EXPECT_EQ(r.u[2 * i + 1], -2.0);
+  }
+}
+
+// Settings outside their ranges are refused (std::invalid_argument, one line naming the field)
+// before any work, by every entry point; so are centres that are not finite pixel positions.
+TEST(MatchPoints, RefusesSettingsOutOfRange) {
+  const SyntheticPair& p = shifted_pair();
+  std::vector<double> centres = {50, 50};
+  Results r(1);
+  auto run = [&](const Settings& s) {
+    match_points(p.ref_view(), p.cur_view(), centres.data(), nullptr, nullptr, 1, s, r.view());
+  };
+  Settings s = base_settings();
+  EXPECT_NO_THROW(run(s));
+  const auto nan = std::nan("");
+  for (auto broken : std::vector<void (*)(Settings&)>{
+           [](Settings& t) { t.block = 0; }, [](Settings& t) { t.search = -1; }, [](Settings& t) { t.fit_window = 4; },
+           [](Settings& t) { t.threads = -2; }, [](Settings& t) { t.shift_iterations = -1; },
+           [](Settings& t) { t.k = std::nan(""); }, [](Settings& t) { t.gain = INFINITY; },
+           [](Settings& t) { t.min_std = -1.0; }, [](Settings& t) { t.min_score = std::nan(""); }}) {
+    Settings t = base_settings();
+    broken(t);
+    EXPECT_THROW(run(t), std::invalid_argument);
+  }
+  int x0, y0;
+  EXPECT_THROW(block_origin(nan, 10.0, 21, &x0, &y0), std::invalid_argument);
+  EXPECT_THROW(block_origin(10.0, 3e9, 21, &x0, &y0), std::invalid_argument);
+  EXPECT_THROW(block_origin(-INFINITY, 10.0, 21, &x0, &y0), std::invalid_argument);
+  // A valid but absurd thread count is capped, not obeyed: results are the same.
+  s.threads = 1 << 30;
+  const Results before = r;
+  EXPECT_NO_THROW(run(s));
+  EXPECT_TRUE(r.bitwise_equal(before));
+}
+
 // An exact integer translation (3, -2): the integer search alone (Subpixel::none) returns it
 // exactly, with the perfect score CSM = R / (1 + k NMSE) = 1 / (1 + 0) = 1.
 TEST(MatchPoints, ExactIntegerShiftWithoutSubpixel) {

@@ -3,6 +3,8 @@
 
 #include <cmath>
 #include <cstdint>
+#include <limits>
+#include <stdexcept>
 #include <vector>
 
 #include "optistrain/refine/bspline.hpp"
@@ -41,11 +43,17 @@ struct RefineRun {
   std::vector<std::uint8_t> outcome;
 };
 
+constexpr int kSide = 160;
+
+// Refines `centres` from `seeds` on the pattern pair moved by (0.37, -0.21); `edit` may change the
+// images first (a grey-level factor, a hot pixel).
 RefineRun refine_run(const std::vector<double>& centres, const std::vector<double>& seeds, int threads,
-               refine::Shape shape = refine::Shape::affine) {
-  const int w = 160, h = 160;
-  static const auto ref = pattern(w, h, 0, 0);
-  static const auto cur = pattern(w, h, 0.37, -0.21);
+               refine::Shape shape = refine::Shape::affine,
+               void (*edit)(std::vector<float>& ref, std::vector<float>& cur) = nullptr) {
+  const int w = kSide, h = kSide;
+  auto ref = pattern(w, h, 0, 0);
+  auto cur = pattern(w, h, 0.37, -0.21);
+  if (edit) edit(ref, cur);
   refine::BSplineImage b;
   b.prepare(ImageView(cur.data(), w, h), threads);
   const std::size_t n = centres.size() / 2;
@@ -89,6 +97,101 @@ TEST(Icgn, SubsetLeavingTheImageKeepsTheSeed) {
   const RefineRun r = refine_run(centres, seeds, 1);
   EXPECT_EQ(r.outcome[0], static_cast<std::uint8_t>(refine::Outcome::outside));
   EXPECT_EQ(r.params[0], -25.0);
+}
+
+// The 5 x 5 grid of points of RecoversSubpixelShiftAndIsThreadInvariant, from the same seed.
+void grid_points(std::vector<double>* centres, std::vector<double>* seeds) {
+  for (int i = 0; i < 5; ++i)
+    for (int j = 0; j < 5; ++j) {
+      centres->push_back(30 + 25 * j), centres->push_back(30 + 25 * i);
+      std::vector<double> p(refine::kParams, 0.0);
+      p[0] = 0.2;
+      seeds->insert(seeds->end(), p.begin(), p.end());
+    }
+}
+
+template <int E>
+void scale_both(std::vector<float>& ref, std::vector<float>& cur) {
+  for (float& v : ref) v = std::ldexp(v, E);
+  for (float& v : cur) v = std::ldexp(v, E);
+}
+
+// ZNSSD is scale-free, and so is its evaluation: grey levels times 2^-100 or 2^100 (the B-spline
+// coefficients of the latter would overflow float32 unscaled) give the very same iterations,
+// ZNCC and shape parameters, bit for bit, for both shape functions.
+TEST(Icgn, ScaleFreeForAnyFiniteGreyLevels) {
+  std::vector<double> centres, seeds;
+  grid_points(&centres, &seeds);
+  for (auto shape : {refine::Shape::affine, refine::Shape::quadratic}) {
+    const RefineRun plain = refine_run(centres, seeds, 1, shape);
+    for (auto edit : {&scale_both<-100>, &scale_both<100>, &scale_both<120>}) {
+      const RefineRun scaled = refine_run(centres, seeds, 1, shape, edit);
+      EXPECT_EQ(scaled.outcome, plain.outcome);
+      EXPECT_EQ(scaled.iterations, plain.iterations);
+      EXPECT_EQ(scaled.zncc, plain.zncc);
+      EXPECT_EQ(scaled.params, plain.params);
+    }
+  }
+}
+
+// One hot pixel at the float32 maximum in cur (near the corner (5, 5)): no NaN or infinity leaves
+// the refinement, every outcome is a defined one, and the points whose subsets lie well away from
+// it (L1 distance > 100 px: the cubic B-spline interpolant is not local, a sample's influence
+// decays as 0.268^distance, ~1e-45 relative there) refine exactly as on the clean image.
+TEST(Icgn, HotPixelNeverYieldsNaN) {
+  std::vector<double> centres, seeds;
+  grid_points(&centres, &seeds);
+  const RefineRun clean = refine_run(centres, seeds, 1);
+  const RefineRun hot = refine_run(centres, seeds, 1, refine::Shape::affine,
+                                   [](std::vector<float>&, std::vector<float>& cur) {
+                                     cur[5 * kSide + 5] = std::numeric_limits<float>::max();
+                                   });
+  int far = 0;
+  for (std::size_t k = 0; k < hot.outcome.size(); ++k) {
+    EXPECT_LE(hot.outcome[k], static_cast<std::uint8_t>(refine::Outcome::skipped));
+    EXPECT_TRUE(std::isfinite(hot.zncc[k]));
+    for (int m = 0; m < refine::kParams; ++m) EXPECT_TRUE(std::isfinite(hot.params[k * refine::kParams + m]));
+    if (std::abs(centres[2 * k] - 5) + std::abs(centres[2 * k + 1] - 5) - 20 > 100) {
+      ++far;
+      EXPECT_EQ(hot.outcome[k], clean.outcome[k]) << "point " << k;
+      EXPECT_NEAR(hot.params[k * refine::kParams], clean.params[k * refine::kParams], 1e-9) << "point " << k;
+      EXPECT_NEAR(hot.params[k * refine::kParams + 1], clean.params[k * refine::kParams + 1], 1e-9) << "point " << k;
+    }
+  }
+  EXPECT_GE(far, 15);
+}
+
+// Centres that are not finite pixel positions are `outside` (no int conversion of them), and
+// settings out of range are refused before any work.
+TEST(Icgn, ExtremeCentresAndSettings) {
+  const double inf = std::numeric_limits<double>::infinity();
+  std::vector<double> centres = {std::nan(""), 50, 50, inf, -1e300, 50, 3e9, 60, 80, 80};
+  std::vector<double> seeds(5 * refine::kParams, 0.0);
+  const RefineRun r = refine_run(centres, seeds, 1);
+  for (int k = 0; k < 4; ++k) {
+    EXPECT_EQ(r.outcome[k], static_cast<std::uint8_t>(refine::Outcome::outside)) << "point " << k;
+    EXPECT_EQ(r.zncc[k], 0.0);
+  }
+  EXPECT_EQ(r.outcome[4], static_cast<std::uint8_t>(refine::Outcome::converged));
+
+  const auto img = pattern(40, 40, 0, 0);
+  refine::BSplineImage b;
+  b.prepare(ImageView(img.data(), 40, 40), 1);
+  std::vector<double> p(2 * refine::kParams);
+  std::vector<std::int32_t> it(2);
+  std::vector<double> z(2);
+  std::vector<std::uint8_t> o(2);
+  const refine::Results out{p.data(), it.data(), z.data(), o.data()};
+  for (auto broken : std::vector<void (*)(refine::Settings&)>{
+           [](refine::Settings& t) { t.block = 2; }, [](refine::Settings& t) { t.block = 50000; },
+           [](refine::Settings& t) { t.max_iterations = 0; }, [](refine::Settings& t) { t.threads = -1; },
+           [](refine::Settings& t) { t.tolerance = std::nan(""); }, [](refine::Settings& t) { t.min_std = -1; }}) {
+    refine::Settings t;
+    broken(t);
+    EXPECT_THROW(refine::refine_points(ImageView(img.data(), 40, 40), b, centres.data(), seeds.data(), nullptr, 2, t,
+                                       out),
+                 std::invalid_argument);
+  }
 }
 
 }  // namespace

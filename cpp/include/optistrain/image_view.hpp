@@ -4,6 +4,7 @@
 #pragma once
 
 #include <cstddef>
+#include <cstdint>
 
 namespace optistrain {
 
@@ -19,8 +20,9 @@ struct ImageView {
 
   const float* row(int y) const { return data + static_cast<std::ptrdiff_t>(y) * stride; }
   float at(int x, int y) const { return row(y)[x]; }
-  bool contains_rect(int x0, int y0, int w, int h) const {
-    return x0 >= 0 && y0 >= 0 && x0 + w <= width && y0 + h <= height;
+  // In 64 bits, so that no corner of any int rectangle overflows.
+  bool contains_rect(std::int64_t x0, std::int64_t y0, std::int64_t w, std::int64_t h) const {
+    return x0 >= 0 && y0 >= 0 && w >= 0 && h >= 0 && x0 + w <= width && y0 + h <= height;
   }
 };
 

@@ -17,7 +17,9 @@ namespace optistrain::filter {
 
 void gaussian_smooth(double* u, const std::uint8_t* status, int rows, int cols, double sigma) {
   if (!(sigma > 0.0)) return;
-  const int radius = static_cast<int>(std::ceil(3.0 * sigma));
+  // Weights beyond the grid are never used: capping the radius there changes nothing and keeps a
+  // huge sigma (1e10) from overflowing the int or allocating its weights.
+  const int radius = static_cast<int>(std::min<double>(std::ceil(3.0 * sigma), std::max(rows, cols)));
   std::vector<double> w(2 * radius + 1);
   for (int d = -radius; d <= radius; ++d) w[d + radius] = std::exp(-0.5 * d * d / (sigma * sigma));
   const std::size_t n = static_cast<std::size_t>(rows) * cols;

@@ -1,90 +1,155 @@
 // Full search on a block grid with correlations shared between overlapping blocks.
-// With a'' = a - c0 and b'' = gain * b + offset - c0 (c0: one grey level for the whole image),
-// sum_block a'' b'' (dx, dy) = sum over the block's cells of sum_cell a'' b'' (dx, dy); the CSM
-// follows from these sums and per-block box sums (csm.cpp, RawCorrelation).
+// With a'' = (a - c0) g and b'' = (gain * b + offset - c1) g (c0, c1: one grey level of each image
+// for the whole grid, g: a power of two), sum_block a'' b'' (dx, dy) = sum over the block's cells
+// of sum_cell a'' b'' (dx, dy); the CSM follows from these sums and per-block box sums (csm.cpp,
+// RawCorrelation).
 #include "optistrain/match/match_grid.hpp"
 
 #include <omp.h>
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
+#include <stdexcept>
+#include <string>
 #include <vector>
 
 #include "optistrain/match/correlate.hpp"
+#include "match/grey_scale.hpp"
+#include "threads.hpp"
 
 namespace optistrain::match {
 namespace {
 
-// Mean grey level of the reference grid area: subtracting it keeps the float32 products small.
-double grey_offset(const ImageView& ref, const BlockGrid& g, int n) {
-  const int x1 = g.x0 + (g.cols - 1) * g.step + n, y1 = g.y0 + (g.rows - 1) * g.step + n;
-  double sum = 0.0;
-  std::size_t count = 0;
-  for (int y = g.y0; y < y1; y += 4)
-    for (int x = g.x0; x < x1; x += 4) sum += ref.at(x, y), ++count;
-  return count ? sum / static_cast<double>(count) : 0.0;
+// Beyond this much memory for the ring of cell correlations (a search window far larger than
+// the blocks), the per-point search is used instead: its memory is bounded by the image.
+constexpr double kMaxCellBytes = 256.0 * 1024 * 1024;
+
+// The grid's grey-level origins and scale: c0, the median of a sparse sample of the reference grid
+// area, c1 that of the mapped current image over the same area, and g = grey_scale of the
+// reference sample's median absolute deviation. Medians, so that one huge value (a hot pixel)
+// cannot move them: c0 and c1 keep the float32 products small, g keeps them in range for any
+// finite grey levels. None of them changes more than the float rounding.
+struct GreyLevels {
+  double c0 = 0.0, c1 = 0.0, scale = 1.0;
+};
+
+GreyLevels grey_levels(const ImageView& ref, const ImageView& cur, const BlockGrid& g, int n, double gain,
+                       double offset) {
+  const std::int64_t x1 = g.x0 + static_cast<std::int64_t>(g.cols - 1) * g.step + n;
+  const std::int64_t y1 = g.y0 + static_cast<std::int64_t>(g.rows - 1) * g.step + n;
+  // Every k-th pixel of every k-th row, k >= 4, at most ~65k samples.
+  const double area = static_cast<double>(x1 - g.x0) * static_cast<double>(y1 - g.y0);
+  const std::int64_t k = std::max<std::int64_t>(4, static_cast<std::int64_t>(std::ceil(std::sqrt(area / 65536.0))));
+  std::vector<double> a, b;
+  for (std::int64_t y = g.y0; y < y1; y += k)
+    for (std::int64_t x = g.x0; x < x1; x += k) {
+      a.push_back(ref.at(static_cast<int>(x), static_cast<int>(y)));
+      if (x < cur.width && y < cur.height) b.push_back(gain * cur.at(static_cast<int>(x), static_cast<int>(y)) + offset);
+    }
+  auto median = [](std::vector<double>& v) {
+    std::nth_element(v.begin(), v.begin() + v.size() / 2, v.end());
+    return v[v.size() / 2];
+  };
+  GreyLevels l;
+  l.c0 = median(a);
+  l.c1 = b.empty() ? l.c0 : median(b);
+  for (double& v : a) v = std::abs(v - l.c0);
+  l.scale = grey_scale(median(a));
+  return l;
 }
 
-// Correlation of one cell with every candidate of the +-S window, as float sums.
+// Correlation of one cell with every candidate of a window of displacements, as float sums.
 class CellCorrelator {
  public:
-  CellCorrelator(int cell, int search) : cell_(cell), side_(2 * search + 1), search_(search) {
-    row_len_ = correlate_row_length(cell_, side_);
+  CellCorrelator(int cell, const Window& window)
+      : cell_(cell), nx_(static_cast<int>(window.width())), ny_(static_cast<int>(window.height())),
+        dx_min_(static_cast<int>(window.dx_min)), dy_min_(static_cast<int>(window.dy_min)) {
+    row_len_ = correlate_row_length(cell_, nx_);
     tmpl_.resize(static_cast<std::size_t>(cell_) * cell_);
-    area_.resize(static_cast<std::size_t>(cell_ + side_ - 1) * row_len_);
+    area_.resize(static_cast<std::size_t>(cell_ + ny_ - 1) * row_len_);
   }
 
-  void run(const ImageView& ref, const ImageView& cur, int x, int y, float c0, float gain, float shift,
+  void run(const ImageView& ref, const ImageView& cur, int x, int y, float c0, float scale, float gain, float shift,
            float* out) {
     for (int r = 0; r < cell_; ++r)
-      for (int c = 0; c < cell_; ++c) tmpl_[r * cell_ + c] = ref.at(x + c, y + r) - c0;
+      for (int c = 0; c < cell_; ++c) tmpl_[r * cell_ + c] = (ref.at(x + c, y + r) - c0) * scale;
     // Candidates reaching outside `cur` read zeros; blocks never use them (they are clipped).
-    const int ax = x - search_, ay = y - search_;
-    for (int r = 0; r < cell_ + side_ - 1; ++r) {
+    const std::int64_t ax = static_cast<std::int64_t>(x) + dx_min_, ay = static_cast<std::int64_t>(y) + dy_min_;
+    const std::int64_t cols = cell_ + nx_ - 1;
+    for (int r = 0; r < cell_ + ny_ - 1; ++r) {
       float* dst = area_.data() + static_cast<std::size_t>(r) * row_len_;
       std::fill(dst, dst + row_len_, 0.0f);
-      const int yy = ay + r;
+      const std::int64_t yy = ay + r;
       if (yy < 0 || yy >= cur.height) continue;
-      const int c_begin = std::max(0, -ax), c_end = std::min(cell_ + side_ - 1, cur.width - ax);
-      const float* src = cur.row(yy) + ax;
-      for (int c = c_begin; c < c_end; ++c) dst[c] = gain * src[c] + shift;
+      const std::int64_t c_begin = std::max<std::int64_t>(0, -ax), c_end = std::min<std::int64_t>(cols, cur.width - ax);
+      const float* src = cur.row(static_cast<int>(yy));
+      for (std::int64_t c = c_begin; c < c_end; ++c) dst[c] = gain * src[ax + c] + shift;
     }
-    cross_correlate(tmpl_.data(), cell_, area_.data(), row_len_, side_, side_, out);
+    cross_correlate(tmpl_.data(), cell_, area_.data(), row_len_, nx_, ny_, out);
   }
 
  private:
-  int cell_, side_, search_, row_len_;
+  int cell_, nx_, ny_, dx_min_, dy_min_, row_len_;
   std::vector<float> tmpl_, area_;
 };
 
 }  // namespace
 
+void validate(const BlockGrid& g, const ImageView& ref, int n) {
+  const std::int64_t x1 = g.x0 + static_cast<std::int64_t>(g.cols - 1) * g.step + n;
+  const std::int64_t y1 = g.y0 + static_cast<std::int64_t>(g.rows - 1) * g.step + n;
+  if (g.rows < 1 || g.cols < 1 || g.step < 1 || g.x0 < 0 || g.y0 < 0 || x1 > ref.width || y1 > ref.height)
+    throw std::invalid_argument("the block grid (" + std::to_string(g.rows) + " x " + std::to_string(g.cols) +
+                                " blocks of " + std::to_string(n) + " px, step " + std::to_string(g.step) +
+                                ", origin " + std::to_string(g.x0) + ", " + std::to_string(g.y0) +
+                                ") must have rows, cols, step >= 1 and lie inside the reference image");
+}
+
 void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, const std::uint8_t* active,
                 const Settings& s, PointResults out) {
+  validate(s);
   const int n = s.block, step = g.step;
+  validate(g, ref, n);
   const std::ptrdiff_t count = static_cast<std::ptrdiff_t>(g.rows) * g.cols;
-  const int threads = s.threads > 0 ? s.threads : omp_get_max_threads();
-  const int m = (step > 0 && n % step == 0) ? n / step : 0;
-  if (m < 2) {  // no cell structure: plain per-point search
+  const int threads = thread_count(s.threads);
+
+  // The displacements some block of the grid can take with its block inside `cur`, within +-S:
+  // the window is clipped to what the images allow, so memory and work never grow beyond them.
+  const std::int64_t x_last = g.x0 + static_cast<std::int64_t>(g.cols - 1) * step;
+  const std::int64_t y_last = g.y0 + static_cast<std::int64_t>(g.rows - 1) * step;
+  const Window window{std::max<std::int64_t>(-s.search, -x_last), std::min<std::int64_t>(s.search, cur.width - n - g.x0),
+                      std::max<std::int64_t>(-s.search, -y_last), std::min<std::int64_t>(s.search, cur.height - n - g.y0)};
+  const int m = (n % step == 0) ? n / step : 0;
+  const int cell_cols = g.cols + std::max(m, 1) - 1;
+  const double cell_bytes = window.empty() ? 0.0
+                                           : 4.0 * std::max(m, 1) * cell_cols * static_cast<double>(window.width()) *
+                                                 static_cast<double>(window.height());
+  if (m < 2 || window.empty() || cell_bytes > kMaxCellBytes) {  // no (affordable) cell structure: per point
     std::vector<double> centres(2 * count);
     const double half = 0.5 * (n - 1);
     for (std::ptrdiff_t i = 0; i < count; ++i)
-      centres[2 * i] = g.x0 + (i % g.cols) * step + half, centres[2 * i + 1] = g.y0 + (i / g.cols) * step + half;
+      centres[2 * i] = g.x0 + static_cast<double>(i % g.cols) * step + half,
+      centres[2 * i + 1] = g.y0 + static_cast<double>(i / g.cols) * step + half;
     match_points(ref, cur, centres.data(), nullptr, active, static_cast<std::size_t>(count), s, out);
     return;
   }
 
-  const int side = 2 * s.search + 1;
-  const std::size_t cell_values = static_cast<std::size_t>(side) * side;
-  const int cell_cols = g.cols + m - 1;
-  const double c0 = grey_offset(ref, g, n);
-  const float fc0 = static_cast<float>(c0), fgain = static_cast<float>(s.gain);
-  const float fshift = static_cast<float>(s.offset - c0);
+  const std::size_t cell_values = static_cast<std::size_t>(window.width()) * static_cast<std::size_t>(window.height());
+  const GreyLevels grey = grey_levels(ref, cur, g, n, s.gain, s.offset);
+  const float fc0 = static_cast<float>(grey.c0), fscale = static_cast<float>(grey.scale);
+  const float fgain = static_cast<float>(s.gain * grey.scale);
+  const float fshift = static_cast<float>((s.offset - grey.c1) * grey.scale);
+  const double unscale = 1.0 / (grey.scale * grey.scale);  // a power of two: exact
+  // The levels the float cells actually subtract (c0, c1 rounded to float, scaled): what the sums are relative to.
+  const double c0 = fc0, c1 = s.offset - static_cast<double>(fshift) / grey.scale;
   auto is_active = [&](std::ptrdiff_t i) { return !active || active[i]; };
 
   // Ring of m cell rows; cell row r lives in slot r % m.
   std::vector<float> cells(static_cast<std::size_t>(m) * cell_cols * cell_values);
-  auto cell_at = [&](int r, int c) { return cells.data() + (static_cast<std::size_t>(r % m) * cell_cols + c) * cell_values; };
+  auto cell_at = [&](std::int64_t r, std::int64_t c) {
+    return cells.data() + (static_cast<std::size_t>(r % m) * cell_cols + static_cast<std::size_t>(c)) * cell_values;
+  };
   // A cell is needed when an active block contains it.
   auto cell_needed = [&](int r, int c) {
     for (int i = std::max(0, r - m + 1); i <= std::min(g.rows - 1, r); ++i)
@@ -95,18 +160,18 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
 
 #pragma omp parallel num_threads(threads)
   {
-    CellCorrelator correlator(step, s.search);
+    CellCorrelator correlator(step, window);
     PointMatcher matcher(s);
     std::vector<double> block_sums(cell_values);
-    const Window full{-s.search, s.search, -s.search, s.search};
     for (int row = 0; row < g.rows; ++row) {
       // Cell rows row .. row + m - 1 are needed; all but the last were computed for earlier rows.
       const int first_new = row == 0 ? 0 : row + m - 1;
+      const std::int64_t new_cells = static_cast<std::int64_t>(row + m - first_new) * cell_cols;
 #pragma omp for schedule(dynamic, 4)
-      for (int k = 0; k < (row + m - first_new) * cell_cols; ++k) {
-        const int r = first_new + k / cell_cols, c = k % cell_cols;
+      for (std::int64_t k = 0; k < new_cells; ++k) {
+        const int r = first_new + static_cast<int>(k / cell_cols), c = static_cast<int>(k % cell_cols);
         if (cell_needed(r, c))
-          correlator.run(ref, cur, g.x0 + c * step, g.y0 + r * step, fc0, fgain, fshift, cell_at(r, c));
+          correlator.run(ref, cur, g.x0 + c * step, g.y0 + r * step, fc0, fscale, fgain, fshift, cell_at(r, c));
       }  // implicit barrier: the cells of this row are complete
 #pragma omp for schedule(dynamic, 4)
       for (int col = 0; col < g.cols; ++col) {
@@ -123,7 +188,8 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
             const float* cell = cell_at(row + p, col + q);
             for (std::size_t v = 0; v < cell_values; ++v) block_sums[v] += cell[v];
           }
-        const RawCorrelation raw{block_sums.data(), full, c0};
+        for (double& v : block_sums) v *= unscale;  // back to grey levels as given (RawCorrelation)
+        const RawCorrelation raw{block_sums.data(), window, c0, c1};
         matcher.match(ref, cur, g.x0 + col * step, g.y0 + row * step, 0, 0, s.search, out.u + 2 * i,
                       out.score + i, out.status + i, &raw);
       }  // implicit barrier before the ring slot of this row is overwritten

@@ -10,12 +10,19 @@
 
 #include "optistrain/match/csm.hpp"
 #include "optistrain/match/subpixel.hpp"
+#include "threads.hpp"
 
 namespace optistrain::match {
 
 void block_origin(double cx, double cy, int n, int* x0, int* y0) {
   const double half = 0.5 * (n - 1);
   const double fx = cx - half, fy = cy - half;
+  // Any int origin is safe downstream (64-bit rectangle tests); beyond that the conversion itself
+  // would be undefined.
+  constexpr double kLimit = 2147483647.0;
+  if (!(std::abs(fx) < kLimit && std::abs(fy) < kLimit))
+    throw std::invalid_argument("block centre (" + std::to_string(cx) + ", " + std::to_string(cy) +
+                                ") is not a finite pixel position within +-2^31");
   *x0 = static_cast<int>(std::lround(fx));
   *y0 = static_cast<int>(std::lround(fy));
   if (std::abs(fx - *x0) > 1e-6 || std::abs(fy - *y0) > 1e-6)
@@ -111,7 +118,7 @@ void PointMatcher::match(const ImageView& ref, const ImageView& cur, int x0, int
                          int half, double* u, double* score, std::uint8_t* status, const RawCorrelation* raw) {
   const Settings& s = impl_->settings;
   u[0] = cx, u[1] = cy, *score = 0.0;
-  const Window wanted{cx - half, cx + half, cy - half, cy + half};
+  const Window wanted = Window::around(cx, cy, half);  // 64-bit: any centre and half-width
   Status st = impl_->surface.set_block(ref, x0, y0, s.block, s.min_std);
   if (st == Status::ok) st = impl_->surface.search(cur, x0, y0, wanted, s.k, s.gain, s.offset, raw);
   if (st != Status::ok) {
@@ -161,13 +168,15 @@ void PointMatcher::match(const ImageView& ref, const ImageView& cur, int x0, int
 void match_points(const ImageView& ref, const ImageView& cur, const double* centres,
                   const int* search_centres, const std::uint8_t* active, std::size_t n,
                   const Settings& settings, PointResults out) {
-  // Validate every centre before any work, so a bad one is reported, not half-processed.
+  // Validate the settings and every centre before any work, so a bad one is reported, not
+  // half-processed (and nothing throws inside the parallel region).
+  validate(settings);
   std::vector<int> origin(2 * n);
   for (std::size_t i = 0; i < n; ++i)
     block_origin(centres[2 * i], centres[2 * i + 1], settings.block, &origin[2 * i], &origin[2 * i + 1]);
 
   const std::ptrdiff_t count = static_cast<std::ptrdiff_t>(n);
-#pragma omp parallel num_threads(settings.threads > 0 ? settings.threads : omp_get_max_threads())
+#pragma omp parallel num_threads(thread_count(settings.threads))
   {
     PointMatcher matcher(settings);
 #pragma omp for schedule(dynamic, 16)

@@ -5,7 +5,11 @@
 
 #include <algorithm>
 #include <cmath>
+#include <stdexcept>
+#include <string>
 #include <vector>
+
+#include "threads.hpp"
 
 namespace optistrain::match {
 namespace {
@@ -29,7 +33,10 @@ struct Grid {
 // Seed positions spread evenly over the grid, each moved to the nearest pending point.
 std::vector<std::ptrdiff_t> spread_seeds(const Grid& g, const std::vector<std::uint8_t>& state, int wanted) {
   std::vector<std::ptrdiff_t> seeds;
-  const int side = std::max(1, static_cast<int>(std::lround(std::sqrt(std::max(1, wanted)))));
+  // A side of ceil(sqrt(points)) already places a seed on every pending point, so a larger one
+  // (seeds = 2^31) gives the same seeds and would only cost side^2 x points.
+  const int fill = static_cast<int>(std::ceil(std::sqrt(static_cast<double>(state.size()))));
+  const int side = std::min(std::max(1, static_cast<int>(std::lround(std::sqrt(std::max(1, wanted))))), std::max(1, fill));
   for (int i = 0; i < side; ++i)
     for (int j = 0; j < side; ++j) {
       const double r = (2.0 * i + 1.0) * g.rows / (2.0 * side) - 0.5;
@@ -50,9 +57,21 @@ std::vector<std::ptrdiff_t> spread_seeds(const Grid& g, const std::vector<std::u
 
 }  // namespace
 
+void validate(const PropagationSettings& p) {
+  auto require = [](bool ok, const char* what, double got) {
+    if (!ok) throw std::invalid_argument(std::string("propagation settings: ") + what + ", got " + std::to_string(got));
+  };
+  require(p.seeds >= 1, "seeds must be >= 1", p.seeds);
+  require(p.local_search >= 0, "local_search must be >= 0", p.local_search);
+  require(std::isfinite(p.collapse) && p.collapse >= 0.0, "collapse must be finite and >= 0", p.collapse);
+}
+
 std::size_t match_propagate(const ImageView& ref, const ImageView& cur, const double* centres, int rows,
                             int cols, const std::uint8_t* active, const Settings& settings,
                             const PropagationSettings& prop, PointResults out) {
+  validate(settings);
+  validate(prop);
+  if (rows < 0 || cols < 0) throw std::invalid_argument("match_propagate: rows and cols must be >= 0");
   const Grid grid{rows, cols};
   const std::size_t n = static_cast<std::size_t>(rows) * cols;
   std::vector<int> origin(2 * n);
@@ -71,7 +90,7 @@ std::size_t match_propagate(const ImageView& ref, const ImageView& cur, const do
     return state[k] == kDone && is_valid(static_cast<Status>(out.status[k]));
   };
 
-  const int threads = settings.threads > 0 ? settings.threads : omp_get_max_threads();
+  const int threads = thread_count(settings.threads);
   std::size_t full_searches = 0;
   std::vector<std::ptrdiff_t> batch;
   std::vector<std::uint8_t> fell_back;

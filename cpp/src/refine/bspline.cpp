@@ -8,6 +8,8 @@
 #include <cmath>
 #include <cstddef>
 
+#include "threads.hpp"
+
 namespace optistrain::refine {
 
 namespace {
@@ -49,15 +51,27 @@ void BSplineImage::prepare(const ImageView& image, int threads) {
   width_ = image.width;
   height_ = image.height;
   c_.assign(static_cast<std::size_t>(width_) * height_, 0.0f);
-  const int nt = threads > 0 ? threads : omp_get_max_threads();
+  const int nt = thread_count(threads);
   const std::ptrdiff_t w = width_;
+  float peak = 0.0f;  // the largest |grey level| (a max: the same for any thread count)
+#pragma omp parallel for num_threads(nt) reduction(max : peak) schedule(static)
+  for (int y = 0; y < height_; ++y) {
+    const float* src = image.row(y);
+    for (int x = 0; x < width_; ++x) peak = std::max(peak, std::abs(src[x]));
+  }
+  // Down to 2^100 only (not to 1): one hot pixel near the float32 limit must not push the rest of
+  // the image into the subnormal range.
+  scale_ = 1.0;
+  if (peak > 0x1p100f) scale_ = std::ldexp(1.0, 100 - std::ilogb(peak));
+  if (peak > 0.0f && peak < 0x1p-60f) scale_ = std::ldexp(1.0, -std::ilogb(peak));
+  const double scale = scale_;
 #pragma omp parallel num_threads(nt)
   {
     std::vector<double> line(static_cast<std::size_t>(std::max(width_, height_)));
 #pragma omp for schedule(static)
     for (int y = 0; y < height_; ++y) {
       const float* src = image.row(y);
-      for (int x = 0; x < width_; ++x) line[x] = src[x];
+      for (int x = 0; x < width_; ++x) line[x] = src[x] * scale;  // a power of two: exact
       prefilter_line(line.data(), width_);
       float* dst = c_.data() + y * w;
       for (int x = 0; x < width_; ++x) dst[x] = static_cast<float>(line[x]);
@@ -84,7 +98,7 @@ double BSplineImage::value(double x, double y) const {
   bspline_weights(x - fx, wx);
   bspline_weights(y - fy, wy);
   const float* p = c_.data() + (static_cast<std::ptrdiff_t>(fy) - 1) * width_ + static_cast<std::ptrdiff_t>(fx) - 1;
-  return bspline_kernel(p, width_, wx, wy);
+  return bspline_kernel(p, width_, wx, wy) / scale_;
 }
 
 void BSplineImage::value_gradient(double x, double y, double* v, double* gx, double* gy) const {
@@ -103,7 +117,7 @@ void BSplineImage::value_gradient(double x, double y, double* v, double* gx, dou
     sy += dy[i] * r;
     sx += wy[i] * rd;
   }
-  *v = sv, *gx = sx, *gy = sy;
+  *v = sv / scale_, *gx = sx / scale_, *gy = sy / scale_;
 }
 
 }  // namespace optistrain::refine

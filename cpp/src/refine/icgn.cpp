@@ -17,9 +17,12 @@
 #include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
+#include <stdexcept>
+#include <string>
 #include <vector>
 
 #include "clones.hpp"
+#include "threads.hpp"
 
 namespace optistrain::refine {
 
@@ -71,7 +74,7 @@ template <int P>
 struct Scratch {
   std::vector<double> ft;  // n: f~
   std::vector<double> J;   // P x n: steepest-descent images, one plane per parameter (SIMD-friendly)
-  explicit Scratch(int n) : ft(n), J(static_cast<std::size_t>(n) * P) {}
+  explicit Scratch(std::size_t n) : ft(n), J(n * P) {}
 };
 
 // Subset geometry: N x N pixels with top-left (x0, y0); local coordinates dx = x0 + j - cx.
@@ -320,21 +323,25 @@ Outcome refine_one(const ImageView& ref, const BSplineImage& cur, double cx, dou
   using VecP = Eigen::Matrix<double, P, 1>;
   using MatP = Eigen::Matrix<double, P, P, Eigen::RowMajor>;
   constexpr int half = P / 2;  // shape terms per displacement component
-  const int N = s.block, n = N * N;
+  const int N = s.block, n = N * N;  // validate() keeps N <= 46340, so n fits an int
   *iterations = 0;
   *zncc_out = 0.0;
+  // Beyond +-2^30 px no subset is inside any image, and the int conversion below would overflow.
+  if (!(std::abs(cx) < 0x1p30 && std::abs(cy) < 0x1p30)) return Outcome::outside;
   Subset q;
   q.N = N, q.cx = cx, q.cy = cy;
   q.x0 = static_cast<int>(std::floor(cx - 0.5 * (N - 1) + 0.5));
   q.y0 = static_cast<int>(std::floor(cy - 0.5 * (N - 1) + 0.5));
   q.dx0 = q.x0 - cx, q.dy0 = q.y0 - cy;
-  if (q.x0 < 2 || q.y0 < 2 || q.x0 + N + 2 > ref.width || q.y0 + N + 2 > ref.height) return Outcome::outside;
+  if (q.x0 < 2 || q.y0 < 2 || static_cast<std::int64_t>(q.x0) + N + 2 > ref.width ||
+      static_cast<std::int64_t>(q.y0) + N + 2 > ref.height)
+    return Outcome::outside;
 
   MatP H;
   VecP sum_J, sum_Jf;
   const double ff = P == 6 ? prepare6(ref, q, w.ft.data(), w.J.data(), H.data(), sum_J.data(), sum_Jf.data())
                            : prepare12(ref, q, w.ft.data(), w.J.data(), H.data(), sum_J.data(), sum_Jf.data());
-  if (!(ff > 0.0) || ff <= n * s.min_std * s.min_std) return Outcome::low_texture;
+  if (!(ff > 0.0) || !std::isfinite(ff) || ff <= n * s.min_std * s.min_std) return Outcome::low_texture;
   const double df = std::sqrt(ff);
   // prepare filled the lower triangle of the row-major H
   const Eigen::LDLT<MatP, Eigen::Lower> solver(H);
@@ -349,13 +356,16 @@ Outcome refine_one(const ImageView& ref, const BSplineImage& cur, double cx, dou
   const double h = 0.5 * (N - 1);  // farthest subset pixel from the centre, per axis
   bool converged = false;
   double sums[3 + P];
+  const double min_gg = n * (s.min_std * cur.scale()) * (s.min_std * cur.scale());  // cur's sums carry its scale
   for (int it = 1; it <= s.max_iterations; ++it) {
     *iterations = it;
     const bool in = P == 6 ? sample6(cur, q, warp, w.ft.data(), w.J.data(), sums)
                            : sample12(cur, q, warp, w.ft.data(), w.J.data(), sums);
     if (!in) return Outcome::outside;
+    // Non-finite sums (grey levels near the float32 limit in the warped subset): no usable step.
+    if (!std::all_of(sums, sums + 3 + P, [](double v) { return std::isfinite(v); })) return Outcome::diverged;
     const double gm = sums[0] / n, gg = sums[1] - n * gm * gm;
-    if (!(gg > 0.0) || gg <= n * s.min_std * s.min_std) return Outcome::low_texture;
+    if (!(gg > 0.0) || gg <= min_gg) return Outcome::low_texture;
     const double dg = std::sqrt(gg);
     *zncc_out = sums[2] / (df * dg);
     const double scale = df / dg;
@@ -381,8 +391,8 @@ Outcome refine_one(const ImageView& ref, const BSplineImage& cur, double cx, dou
   double result[kParams];
   params_from_warp(warp, result);
   if (P == 6) std::fill(result + 6, result + kParams, 0.0);
-  if (!converged || std::hypot(result[0] - seed[0], result[1] - seed[1]) > s.max_shift ||
-      *zncc_out < s.min_zncc)
+  if (!converged || !std::all_of(result, result + kParams, [](double v) { return std::isfinite(v); }) ||
+      std::hypot(result[0] - seed[0], result[1] - seed[1]) > s.max_shift || *zncc_out < s.min_zncc)
     return Outcome::diverged;
   for (int m = 2; m < 6; ++m)
     if (std::abs(result[m]) > s.max_gradient) return Outcome::diverged;
@@ -393,10 +403,10 @@ Outcome refine_one(const ImageView& ref, const BSplineImage& cur, double cx, dou
 template <int P>
 void refine_all(const ImageView& ref, const BSplineImage& cur, const double* centres, const double* seeds,
                 const std::uint8_t* active, std::size_t n, const Settings& s, Results out) {
-  const int threads = s.threads > 0 ? s.threads : omp_get_max_threads();
+  const int threads = thread_count(s.threads);
 #pragma omp parallel num_threads(threads)
   {
-    Scratch<P> scratch(s.block * s.block);
+    Scratch<P> scratch(static_cast<std::size_t>(s.block) * s.block);
 #pragma omp for schedule(dynamic, 16)
     for (std::ptrdiff_t i = 0; i < static_cast<std::ptrdiff_t>(n); ++i) {
       const double* seed = seeds + i * kParams;
@@ -416,8 +426,25 @@ void refine_all(const ImageView& ref, const BSplineImage& cur, const double* cen
 
 }  // namespace
 
+void validate(const Settings& s) {
+  auto require = [](bool ok, const char* what, double got) {
+    if (!ok) throw std::invalid_argument(std::string("refine settings: ") + what + ", got " + std::to_string(got));
+  };
+  require(s.block >= 3 && s.block <= kMaxBlock, "block must be >= 3 and <= 46340", s.block);
+  require(s.shape == Shape::affine || s.shape == Shape::quadratic, "shape must be affine or quadratic",
+          static_cast<int>(s.shape));
+  require(std::isfinite(s.tolerance) && s.tolerance >= 0.0, "tolerance must be finite and >= 0", s.tolerance);
+  require(s.max_iterations >= 1, "max_iterations must be >= 1", s.max_iterations);
+  require(std::isfinite(s.min_std) && s.min_std >= 0.0, "min_std must be finite and >= 0", s.min_std);
+  require(!std::isnan(s.max_shift) && s.max_shift >= 0.0, "max_shift must be >= 0", s.max_shift);
+  require(!std::isnan(s.max_gradient) && s.max_gradient >= 0.0, "max_gradient must be >= 0", s.max_gradient);
+  require(!std::isnan(s.min_zncc), "min_zncc must be a number", s.min_zncc);
+  require(s.threads >= 0, "threads must be >= 0 (0: OpenMP default)", s.threads);
+}
+
 void refine_points(const ImageView& ref, const BSplineImage& cur, const double* centres, const double* seeds,
                    const std::uint8_t* active, std::size_t n, const Settings& s, Results out) {
+  validate(s);
   if (s.shape == Shape::quadratic)
     refine_all<12>(ref, cur, centres, seeds, active, n, s, out);
   else

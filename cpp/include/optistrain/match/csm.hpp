@@ -2,6 +2,7 @@
 // evaluated for every integer displacement of one reference block inside a search window.
 #pragma once
 
+#include <cstdint>
 #include <vector>
 
 #include "optistrain/image_view.hpp"
@@ -9,26 +10,45 @@
 
 namespace optistrain::match {
 
-// A rectangle of integer displacements, inclusive bounds.
+// A rectangle of integer displacements, inclusive bounds. 64-bit, so that a window around any
+// int centre with any int half-width is exact (centre + half of two ints cannot overflow); an
+// evaluated window (CsmSurface::window) is clipped to the image, so its bounds fit in an int.
 struct Window {
-  int dx_min = 0, dx_max = -1, dy_min = 0, dy_max = -1;
-  int width() const { return dx_max - dx_min + 1; }
-  int height() const { return dy_max - dy_min + 1; }
+  std::int64_t dx_min = 0, dx_max = -1, dy_min = 0, dy_max = -1;
+  std::int64_t width() const { return dx_max - dx_min + 1; }
+  std::int64_t height() const { return dy_max - dy_min + 1; }
   bool empty() const { return width() <= 0 || height() <= 0; }
+  // Displacements (cx - half .. cx + half, cy - half .. cy + half); empty for half < 0.
+  static Window around(std::int64_t cx, std::int64_t cy, std::int64_t half) {
+    return Window{cx - half, cx + half, cy - half, cy + half};
+  }
 };
 
 // Correlation sums computed elsewhere for one block (e.g. from cells shared by overlapping
 // blocks): values[(dy - window.dy_min) * window.width() + dx - window.dx_min] =
-// sum over the block of (a - c0) * (gain * b + offset - c0), for the candidates of `window`.
+// sum over the block of (a - c0) * (gain * b + offset - c1), for the candidates of `window`
+// (grey levels as given; c0 and c1 are any levels near each image's, which keep the float sums
+// accurate; non-finite sums make their candidates score 0).
 struct RawCorrelation {
   const double* values = nullptr;
   Window window;
-  double c0 = 0.0;
+  double c0 = 0.0, c1 = 0.0;
 };
 
 // The CSM of one reference block against each candidate of a window, with the per-thread
 // scratch buffers it needs (reuse one instance per thread: evaluate() does not allocate
-// once its buffers have grown to the largest window seen).
+// once its buffers have grown to the largest window seen; they never exceed a few times the
+// image, however large the window asked for, since it is clipped to the image first).
+// Scale-free: both images' grey levels are multiplied by the power of two nearest to 1 / (the
+// block's grey-level std) before the float32 correlation, which is exact (the values are those of
+// the unscaled computation, bit for bit, wherever that one neither overflows nor underflows) and
+// keeps every product and sum in range for any finite grey levels. Box sums are formed without
+// subtraction, so a huge value (a hot pixel) changes only the candidates whose block contains it.
+// Candidates whose sums are not finite (grey levels near the float32 limit) score 0: no NaN is
+// ever produced. The current image's grey levels are taken relative to a level of their own (the
+// median of 25 samples of cur at the block's position), so that a brightness difference between
+// the images costs the float32 sums no digits either. A candidate's value does not depend on the
+// window it is evaluated in.
 class CsmSurface {
  public:
   // Takes the n x n block whose top-left pixel in `ref` is (x0, y0) as the template: its mean,
@@ -37,8 +57,8 @@ class CsmSurface {
   Status set_block(const ImageView& ref, int x0, int y0, int n, double min_std);
 
   // Evaluates the template against the candidates (x0 + dx, y0 + dy) of `cur` for (dx, dy) in
-  // `wanted`, clipped to the candidates whose block lies inside `cur`. Returns ok, or outside
-  // when no candidate is inside.
+  // `wanted`, clipped to the candidates whose block lies inside `cur` (and, with `raw`, to its
+  // window). Returns ok, or outside when no candidate is inside.
   // cur's grey levels are mapped b -> gain * b + offset first. With `raw` (whose window must
   // contain `wanted`) its sums replace the correlation kernel; only the box sums are computed.
   Status search(const ImageView& cur, int x0, int y0, const Window& wanted, double k, double gain = 1.0,
@@ -51,8 +71,8 @@ class CsmSurface {
   // The window actually evaluated (after clipping) and its values, row-major [dy][dx].
   const Window& window() const { return window_; }
   const std::vector<double>& values() const { return values_; }
-  double at(int dx, int dy) const {
-    return values_[static_cast<std::size_t>(dy - window_.dy_min) * window_.width() + (dx - window_.dx_min)];
+  double at(std::int64_t dx, std::int64_t dy) const {
+    return values_[static_cast<std::size_t>((dy - window_.dy_min) * window_.width() + (dx - window_.dx_min))];
   }
   // Position of the largest value (first in row-major order on ties).
   void argmax(int* dx, int* dy, double* value) const;
@@ -60,9 +80,11 @@ class CsmSurface {
  private:
   Window window_;
   int n_ = 0;
-  double mean_ = 0.0, s_tt_ = 0.0;
+  double mean_ = 0.0, s_tt_ = 0.0;  // block mean and sum (a - mean)^2, grey levels as given
+  double scale_ = 1.0;              // power of two applied to the grey levels (see above)
+  double tmpl_sum_ = 0.0;           // sum of the float template (0 but for its rounding)
   std::vector<float> tmpl_, area_, corr_;
-  std::vector<double> box_sum_, box_sq_, box_col_s_, box_col_q_, row_s_, row_q_, raw_, values_;
+  std::vector<double> row_s_, row_q_, hs_, hq_, box_s_, box_q_, raw_, values_;
 };
 
 }  // namespace optistrain::match

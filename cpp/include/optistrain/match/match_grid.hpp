@@ -22,6 +22,13 @@ struct BlockGrid {
 // of each cell with the search window is computed once, and a block's is the sum of its cells'
 // (m^2 times fewer multiply-adds). Cells are computed one grid row at a time (memory: m rows of
 // cells), in parallel within a row, so results do not depend on the thread count.
+// Throws std::invalid_argument unless rows, cols, step >= 1 and every n-pixel block of the grid
+// lies inside `ref` (checked in 64 bits). match_grid calls it before any work.
+void validate(const BlockGrid& grid, const ImageView& ref, int n);
+
+// The search window is clipped to the displacements the images allow (some block inside `cur`),
+// so work and memory are bounded by the image whatever `settings.search` is; where the cells of
+// that window would need more than 256 MiB, the blocks are searched one by one (match_points).
 void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& grid, const std::uint8_t* active,
                 const Settings& settings, PointResults out);
 

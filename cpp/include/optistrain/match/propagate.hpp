@@ -18,6 +18,10 @@ struct PropagationSettings {
   double collapse = 0.75;   // fall back to full search when score < collapse * neighbour's score
 };
 
+// Throws std::invalid_argument unless seeds >= 1, local_search >= 0 and collapse is finite >= 0
+// (match_propagate calls it, with validate(Settings), before any work).
+void validate(const PropagationSettings& p);
+
 // `centres` is a rows x cols grid (row-major) of block centres. Propagation runs in waves:
 // every wave matches, in parallel, all unmatched points that touch (8-neighbourhood) a point
 // matched in earlier waves, each predicted from its best-scoring matched neighbour (ties:

@@ -27,7 +27,13 @@ struct Settings {
   double gain = 1.0, offset = 0.0;
   double min_std = 0.0;    // reference blocks whose grey-level std is <= this are `low_texture`
   double min_score = 0.0;  // peaks with CSM below this are `low_score` (0: accept any positive peak)
-  int threads = 0;         // OpenMP threads; 0 = OpenMP default
+  int threads = 0;         // OpenMP threads; 0 = OpenMP default (more than 1024 are capped: results do not depend on it)
 };
+
+// Throws std::invalid_argument (one line naming the field and what is allowed) unless every
+// field is in range: block >= 1, search >= 0, fit_window 3 or 5, shift_iterations >= 0,
+// threads >= 0, and finite k >= 0, shift_tolerance >= 0, gain, offset, min_std >= 0, min_score.
+// Every matching entry point calls it before any work.
+void validate(const Settings& s);
 
 }  // namespace optistrain::match

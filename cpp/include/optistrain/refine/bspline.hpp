@@ -46,6 +46,10 @@ inline void bspline_derivative_weights(double t, double d[4]) {
 
 // Whole-image cubic B-spline coefficients (float32: one extra image of memory), computed once
 // per image by prepare(); sampling is then read-only and safe from many threads.
+// The coefficients are those of the image times scale(), a power of two: 1 unless the largest
+// |grey level| is beyond 2^100 (then brought to 2^100, so that no coefficient overflows float32:
+// they reach ~3x the grey levels) or below 2^-60 (then brought to [1, 2), away from underflow).
+// value() and value_gradient() undo it (exactly); the raw coefficients() carry it.
 class BSplineImage {
  public:
   BSplineImage() = default;
@@ -56,6 +60,7 @@ class BSplineImage {
   int width() const { return width_; }
   int height() const { return height_; }
   const float* coefficients() const { return c_.data(); }
+  double scale() const { return scale_; }
 
   // True when the 4x4 kernel at (x, y) lies inside the image: 1 <= x < width - 2, same for y.
   bool inside(double x, double y) const {
@@ -68,6 +73,7 @@ class BSplineImage {
 
  private:
   int width_ = 0, height_ = 0;
+  double scale_ = 1.0;
   std::vector<float> c_;
 };
 

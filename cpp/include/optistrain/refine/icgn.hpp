@@ -27,7 +27,8 @@ enum class Outcome : std::uint8_t {
   low_texture = 1,  // reference subset (near-)constant, singular Hessian, or current subset flat
   outside = 2,      // the warped subset (or the gradient stencil) leaves an image
   diverged = 3,     // no convergence within the iteration cap, moved too far from the seed,
-                    // an implausible shape, or final ZNCC below min_zncc
+                    // an implausible shape, final ZNCC below min_zncc, or sums that are not
+                    // finite (grey levels near the float32 limit in the warped subset)
   skipped = 4,      // not active
 };
 
@@ -44,8 +45,16 @@ struct Settings {
   double max_shift = 1.0;       // px: a result farther than this from the seed displacement diverged
   double max_gradient = 0.5;    // |du_i/dX_j| above this diverged
   double min_zncc = 0.5;        // final ZNCC below this diverged
-  int threads = 0;              // OpenMP threads; 0 = OpenMP default. Results do not depend on it.
+  int threads = 0;              // OpenMP threads; 0 = OpenMP default (more than 1024 are capped). Results do not depend on it.
 };
+
+// Largest subset side: N^2 must fit an int.
+constexpr int kMaxBlock = 46340;
+
+// Throws std::invalid_argument (one line naming the field) unless 3 <= block <= kMaxBlock,
+// max_iterations >= 1, threads >= 0, tolerance and min_std are finite >= 0, max_shift and
+// max_gradient >= 0 and min_zncc is a number. refine_points calls it before any work.
+void validate(const Settings& s);
 
 // Caller-owned outputs for n points.
 struct Results {

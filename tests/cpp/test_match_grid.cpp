@@ -1,0 +1,228 @@
+// match_grid (the full search with correlations shared between overlapping blocks' cells)
+// against a brute-force full search written here: every candidate's CSM from its definition,
+// in double (direct_csm.hpp), over the window clipped to the image.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <stdexcept>
+#include <vector>
+
+#include "direct_csm.hpp"
+#include "optistrain/image_view.hpp"
+#include "optistrain/match/match_grid.hpp"
+#include "optistrain/match/match_points.hpp"
+#include "optistrain/match/settings.hpp"
+#include "optistrain/status.hpp"
+
+namespace {
+
+using optistrain::ImageView;
+using optistrain::Status;
+using namespace optistrain::match;
+using optistrain::testing_helpers::direct_csm;
+using optistrain::testing_helpers::random_floats;
+
+// ref random in [0, 255]; cur = ref moved by (ux, uy) (integers), times 1.2 plus 7 plus noise.
+struct Pair {
+  int w, h;
+  std::vector<float> ref, cur;
+  Pair(int w_, int h_, int ux, int uy, unsigned seed)
+      : w(w_), h(h_), ref(random_floats(std::size_t(w_) * h_, seed, 0.f, 255.f)), cur(ref.size()) {
+    const std::vector<float> noise = random_floats(ref.size(), seed + 1, -4.f, 4.f);
+    for (int y = 0; y < h; ++y)
+      for (int x = 0; x < w; ++x) {
+        const int sx = std::min(std::max(x - ux, 0), w - 1), sy = std::min(std::max(y - uy, 0), h - 1);
+        cur[y * w + x] = 1.2f * ref[sy * w + sx] + 7.0f + noise[y * w + x];
+      }
+  }
+  ImageView ref_view() const { return ImageView(ref.data(), w, h); }
+  ImageView cur_view() const { return ImageView(cur.data(), w, h); }
+};
+
+struct Results {
+  std::vector<double> u, score;
+  std::vector<std::uint8_t> status;
+  explicit Results(std::size_t n) : u(2 * n, -999.0), score(n, -999.0), status(n, 255) {}
+  PointResults view() { return PointResults{u.data(), score.data(), status.data()}; }
+};
+
+Results run_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, const Settings& s,
+                 const std::uint8_t* active = nullptr) {
+  Results r(static_cast<std::size_t>(g.rows) * g.cols);
+  match_grid(ref, cur, g, active, s, r.view());
+  return r;
+}
+
+// Integer search only (no sub-pixel fit), so that u is the integer peak itself.
+Settings integer_settings(int block, int search) {
+  Settings s;
+  s.block = block;
+  s.search = search;
+  s.k = 0.2;
+  s.subpixel = Subpixel::none;
+  s.shift_iterations = 0;
+  return s;
+}
+
+// The brute-force search of one block: the direct CSM of every candidate of +-S clipped to cur,
+// its maximum (first in row-major order on ties) and the status that peak implies.
+struct Direct {
+  int px = 0, py = 0;
+  double best = -2.0;
+  Status status = Status::outside;
+};
+
+Direct brute_force(const ImageView& ref, const ImageView& cur, int x0, int y0, const Settings& s) {
+  const int n = s.block;
+  const long long dx0 = std::max<long long>(-s.search, -x0), dx1 = std::min<long long>(s.search, cur.width - n - x0);
+  const long long dy0 = std::max<long long>(-s.search, -y0), dy1 = std::min<long long>(s.search, cur.height - n - y0);
+  Direct d;
+  if (dx0 > dx1 || dy0 > dy1) return d;
+  for (long long dy = dy0; dy <= dy1; ++dy)
+    for (long long dx = dx0; dx <= dx1; ++dx) {
+      const double v = direct_csm(ref, cur, x0, y0, n, int(dx), int(dy), s.k, s.gain, s.offset);
+      if (v > d.best) d.best = v, d.px = int(dx), d.py = int(dy);
+    }
+  const bool edge = d.px == dx0 || d.px == dx1 || d.py == dy0 || d.py == dy1;
+  d.status = !(d.best > s.min_score) ? Status::low_score : edge ? Status::search_edge : Status::ok;
+  return d;
+}
+
+// Every block of the grid: same status as the brute force, the same integer peak (or, on a
+// near tie, a peak whose direct CSM is within 1e-5 of the best), and its score to 1e-5.
+void expect_grid_matches_brute_force(const ImageView& ref, const ImageView& cur, const BlockGrid& g, const Settings& s) {
+  const Results r = run_grid(ref, cur, g, s);
+  for (int i = 0; i < g.rows; ++i)
+    for (int j = 0; j < g.cols; ++j) {
+      const std::size_t k = static_cast<std::size_t>(i) * g.cols + j;
+      const int x0 = g.x0 + j * g.step, y0 = g.y0 + i * g.step;
+      SCOPED_TRACE(testing::Message() << "block (" << x0 << ", " << y0 << ")");
+      const Direct d = brute_force(ref, cur, x0, y0, s);
+      ASSERT_EQ(static_cast<Status>(r.status[k]), d.status);
+      const int px = static_cast<int>(r.u[2 * k]), py = static_cast<int>(r.u[2 * k + 1]);
+      ASSERT_EQ(r.u[2 * k], px);  // integer search: the peak itself
+      if (px != d.px || py != d.py) {
+        ASSERT_NEAR(direct_csm(ref, cur, x0, y0, s.block, px, py, s.k, s.gain, s.offset), d.best, 1e-5);
+      }
+      ASSERT_NEAR(r.score[k], d.best, 1e-5);
+    }
+}
+
+// Grids with 2, 3 and 4 cells per block side, blocks reaching the image border (clipped
+// windows), a brightness map, and a search window larger than the image (+-2^31 - 1: clipped to
+// the displacements the image allows, so the cells stay small).
+TEST(MatchGrid, EqualsBruteForceDirectSums) {
+  const Pair p(96, 80, 3, -2, 5);
+  struct Case { int block, step, search, x0, y0, rows, cols; double gain, offset; };
+  const Case cases[] = {
+      {16, 8, 5, 0, 0, 9, 10, 1.0, 0.0},     // m = 2, from the very corner to the far border
+      {24, 8, 4, 4, 3, 6, 8, 1.0, 0.0},      // m = 3
+      {16, 4, 3, 10, 12, 12, 16, 1.0, 0.0},  // m = 4
+      {16, 8, 5, 8, 8, 7, 8, 1 / 1.2, -7 / 1.2},  // cur mapped back onto ref's grey levels
+      {16, 8, 2147483647, 0, 0, 9, 10, 1.0, 0.0},  // whole-image search
+  };
+  for (const Case& c : cases) {
+    SCOPED_TRACE(testing::Message() << "block " << c.block << " step " << c.step << " search " << c.search);
+    Settings s = integer_settings(c.block, c.search);
+    s.gain = c.gain, s.offset = c.offset;
+    expect_grid_matches_brute_force(p.ref_view(), p.cur_view(), BlockGrid{c.x0, c.y0, c.step, c.rows, c.cols}, s);
+  }
+}
+
+// One hot pixel in cur (1e30 or the float32 maximum) is just a grey level to the direct
+// definition: the grid search still equals the brute force on every block (the blocks whose
+// candidates contain it see their CSM there dragged to ~0; no other block changes).
+TEST(MatchGrid, HotPixelInCurEqualsBruteForce) {
+  for (float hot : {1e30f, 3.4028235e38f}) {
+    SCOPED_TRACE(testing::Message() << "hot pixel " << hot);
+    Pair p(96, 80, 3, -2, 7);
+    p.cur[37 * p.w + 45] = hot;
+    Settings s = integer_settings(16, 5);
+    s.min_score = 1e-3;  // blocks whose every candidate holds the pixel peak at ~1e-30: low_score
+    expect_grid_matches_brute_force(p.ref_view(), p.cur_view(), BlockGrid{0, 0, 8, 9, 10}, s);
+  }
+}
+
+// A hot pixel in ref: the blocks that contain it cannot be matched (low_score, never NaN); every
+// other block keeps the clean image's status and peak, and its score to float rounding (the grid's
+// grey-level origin is a median, which one pixel barely moves).
+TEST(MatchGrid, HotPixelInRefChangesOnlyTheBlocksContainingIt) {
+  const Pair clean(96, 80, 3, -2, 9);
+  const BlockGrid g{0, 0, 8, 9, 10};
+  Settings s = integer_settings(16, 5);
+  s.min_score = 0.5;  // as in the Python API: a block of a spike and noise has no usable peak
+  const Results base = run_grid(clean.ref_view(), clean.cur_view(), g, s);
+  for (float hot : {1e30f, -3.4028235e38f}) {
+    SCOPED_TRACE(testing::Message() << "hot pixel " << hot);
+    Pair p = clean;
+    const int hx = 44, hy = 37;
+    p.ref[hy * p.w + hx] = hot;
+    const Results r = run_grid(p.ref_view(), p.cur_view(), g, s);
+    int containing = 0;
+    for (int i = 0; i < g.rows; ++i)
+      for (int j = 0; j < g.cols; ++j) {
+        const std::size_t k = static_cast<std::size_t>(i) * g.cols + j;
+        ASSERT_TRUE(std::isfinite(r.score[k]) && std::isfinite(r.u[2 * k]) && std::isfinite(r.u[2 * k + 1]));
+        const int x0 = j * g.step, y0 = i * g.step;
+        if (hx >= x0 && hx < x0 + s.block && hy >= y0 && hy < y0 + s.block) {
+          ++containing;
+          EXPECT_EQ(r.status[k], std::uint8_t(Status::low_score)) << "block " << k;
+          continue;
+        }
+        EXPECT_EQ(r.status[k], base.status[k]) << "block " << k;
+        EXPECT_EQ(r.u[2 * k], base.u[2 * k]) << "block " << k;
+        EXPECT_EQ(r.u[2 * k + 1], base.u[2 * k + 1]) << "block " << k;
+        EXPECT_NEAR(r.score[k], base.score[k], 1e-6) << "block " << k;
+      }
+    EXPECT_EQ(containing, 4);
+  }
+}
+
+// The shared cells give match_points' integer peaks and their scores to float rounding, and, with
+// the sub-pixel fit and the image-shift refinement, the same bits for any thread count.
+TEST(MatchGrid, AgreesWithMatchPointsAndIsThreadInvariant) {
+  const Pair p(96, 80, 3, -2, 11);
+  const BlockGrid g{4, 4, 8, 8, 9};
+  Settings s = integer_settings(16, 6);
+  std::vector<double> centres;
+  for (int i = 0; i < g.rows; ++i)
+    for (int j = 0; j < g.cols; ++j) centres.push_back(g.x0 + j * g.step + 7.5), centres.push_back(g.y0 + i * g.step + 7.5);
+  Results points(centres.size() / 2);
+  match_points(p.ref_view(), p.cur_view(), centres.data(), nullptr, nullptr, centres.size() / 2, s, points.view());
+  const Results grid = run_grid(p.ref_view(), p.cur_view(), g, s);
+  for (std::size_t k = 0; k < grid.score.size(); ++k) {
+    EXPECT_EQ(grid.status[k], points.status[k]) << "block " << k;
+    EXPECT_EQ(grid.u[2 * k], points.u[2 * k]) << "block " << k;
+    EXPECT_EQ(grid.u[2 * k + 1], points.u[2 * k + 1]) << "block " << k;
+    EXPECT_NEAR(grid.score[k], points.score[k], 1e-5) << "block " << k;
+  }
+  s.subpixel = Subpixel::gaussian_lm;
+  s.shift_iterations = 2;
+  s.threads = 1;
+  const Results one = run_grid(p.ref_view(), p.cur_view(), g, s);
+  s.threads = 2;
+  const Results two = run_grid(p.ref_view(), p.cur_view(), g, s);
+  EXPECT_EQ(std::memcmp(one.u.data(), two.u.data(), one.u.size() * sizeof(double)), 0);
+  EXPECT_EQ(std::memcmp(one.score.data(), two.score.data(), one.score.size() * sizeof(double)), 0);
+  EXPECT_EQ(one.status, two.status);
+}
+
+// The grid is checked in 64 bits before any work: a grid reaching past the image (even by an
+// overflowing int product) or with a zero step is refused with std::invalid_argument.
+TEST(MatchGrid, RefusesGridsOutsideTheImage) {
+  const Pair p(48, 40, 0, 0, 13);
+  const Settings s = integer_settings(16, 2);
+  Results r(12);
+  EXPECT_NO_THROW(match_grid(p.ref_view(), p.cur_view(), BlockGrid{0, 0, 8, 2, 5}, nullptr, s, r.view()));
+  EXPECT_THROW(match_grid(p.ref_view(), p.cur_view(), BlockGrid{0, 0, 8, 2, 6}, nullptr, s, r.view()),
+               std::invalid_argument);  // 5 * 8 + 16 > 48
+  EXPECT_THROW(match_grid(p.ref_view(), p.cur_view(), BlockGrid{0, 0, 0, 2, 2}, nullptr, s, r.view()),
+               std::invalid_argument);
+  EXPECT_THROW(match_grid(p.ref_view(), p.cur_view(), BlockGrid{0, 0, 1 << 30, 1, 5}, nullptr, s, r.view()),
+               std::invalid_argument);  // (cols - 1) * step overflows an int
+}
+
+}  // namespace
