@@ -9,7 +9,7 @@
 
 namespace optistrain {
 
-constexpr int kMaxThreads = 1024;
+constexpr int kMaxThreads = 256;
 
 // requested <= 0: the OpenMP default (OMP_NUM_THREADS or the number of cores).
 inline int thread_count(int requested) {

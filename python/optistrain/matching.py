@@ -279,8 +279,7 @@ def match(ref, cur, block: int | None = None, step: int | None = None, search: i
     ref, cur = gaussian_prefilter(ref, prefilter), gaussian_prefilter(cur, prefilter)
     if min_std is not None:
         min_std = _finite("min_std", min_std, 0.0) * grey_scale
-    block = (default_block(ref.shape) if block is None
-             else _positive_int("block", block, 3, maximum=min(ref.shape)))
+    block = default_block(ref.shape) if block is None else _positive_int("block", block, 3)
     step = max(1, block // 2) if step is None else _positive_int("step", step)
     settings = _settings(ref, block, search, k, subpixel, fit_window, shift_iterations, min_std, min_score,
                          threads)

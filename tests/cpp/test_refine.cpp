@@ -134,31 +134,37 @@ TEST(Icgn, ScaleFreeForAnyFiniteGreyLevels) {
   }
 }
 
-// One hot pixel at the float32 maximum in cur (near the corner (5, 5)): no NaN or infinity leaves
-// the refinement, every outcome is a defined one, and the points whose subsets lie well away from
-// it (L1 distance > 100 px: the cubic B-spline interpolant is not local, a sample's influence
-// decays as 0.268^distance, ~1e-45 relative there) refine exactly as on the clean image.
-TEST(Icgn, HotPixelNeverYieldsNaN) {
+template <int Sign>
+void hot_pixel(std::vector<float>&, std::vector<float>& cur) {
+  cur[67 * kSide + 64] = Sign * std::numeric_limits<float>::max();
+}
+void hot_1e30(std::vector<float>&, std::vector<float>& cur) { cur[67 * kSide + 64] = 1e30f; }
+
+// One hot pixel in cur (1e30, or +-the float32 maximum, at (64, 67)): no NaN or infinity leaves the
+// refinement, every outcome is a defined one, and the points whose subsets (+-10 px) stay more
+// than 30 px (L1) away from it refine exactly as on the clean image (to 1e-9 px). The cubic
+// B-spline interpolant is not local: unclamped, a 1e30 sample would ring through the whole image.
+TEST(Icgn, HotPixelNeverYieldsNaNAndStaysLocal) {
   std::vector<double> centres, seeds;
   grid_points(&centres, &seeds);
   const RefineRun clean = refine_run(centres, seeds, 1);
-  const RefineRun hot = refine_run(centres, seeds, 1, refine::Shape::affine,
-                                   [](std::vector<float>&, std::vector<float>& cur) {
-                                     cur[5 * kSide + 5] = std::numeric_limits<float>::max();
-                                   });
-  int far = 0;
-  for (std::size_t k = 0; k < hot.outcome.size(); ++k) {
-    EXPECT_LE(hot.outcome[k], static_cast<std::uint8_t>(refine::Outcome::skipped));
-    EXPECT_TRUE(std::isfinite(hot.zncc[k]));
-    for (int m = 0; m < refine::kParams; ++m) EXPECT_TRUE(std::isfinite(hot.params[k * refine::kParams + m]));
-    if (std::abs(centres[2 * k] - 5) + std::abs(centres[2 * k + 1] - 5) - 20 > 100) {
-      ++far;
-      EXPECT_EQ(hot.outcome[k], clean.outcome[k]) << "point " << k;
-      EXPECT_NEAR(hot.params[k * refine::kParams], clean.params[k * refine::kParams], 1e-9) << "point " << k;
-      EXPECT_NEAR(hot.params[k * refine::kParams + 1], clean.params[k * refine::kParams + 1], 1e-9) << "point " << k;
+  for (auto edit : {&hot_1e30, &hot_pixel<1>, &hot_pixel<-1>}) {
+    const RefineRun hot = refine_run(centres, seeds, 1, refine::Shape::affine, edit);
+    int far = 0;
+    for (std::size_t k = 0; k < hot.outcome.size(); ++k) {
+      EXPECT_LE(hot.outcome[k], static_cast<std::uint8_t>(refine::Outcome::skipped));
+      EXPECT_TRUE(std::isfinite(hot.zncc[k]));
+      for (int m = 0; m < refine::kParams; ++m) EXPECT_TRUE(std::isfinite(hot.params[k * refine::kParams + m]));
+      const double gap = std::max(0.0, std::abs(centres[2 * k] - 64) - 10) + std::max(0.0, std::abs(centres[2 * k + 1] - 67) - 10);
+      if (gap > 30) {
+        ++far;
+        EXPECT_EQ(hot.outcome[k], clean.outcome[k]) << "point " << k;
+        EXPECT_NEAR(hot.params[k * refine::kParams], clean.params[k * refine::kParams], 1e-9) << "point " << k;
+        EXPECT_NEAR(hot.params[k * refine::kParams + 1], clean.params[k * refine::kParams + 1], 1e-9) << "point " << k;
+      }
     }
+    EXPECT_GE(far, 12);
   }
-  EXPECT_GE(far, 15);
 }
 
 // Centres that are not finite pixel positions are `outside` (no int conversion of them), and

@@ -7,6 +7,8 @@
 #include <algorithm>
 #include <cmath>
 #include <cstddef>
+#include <cstdint>
+#include <limits>
 
 #include "threads.hpp"
 
@@ -53,11 +55,37 @@ void BSplineImage::prepare(const ImageView& image, int threads) {
   c_.assign(static_cast<std::size_t>(width_) * height_, 0.0f);
   const int nt = thread_count(threads);
   const std::ptrdiff_t w = width_;
-  float peak = 0.0f;  // the largest |grey level| (a max: the same for any thread count)
+  // Gross outliers (hot pixels) are clamped to 1000 times the 0.1-99.9 % grey-level range (of a
+  // sparse sample) beyond it: the interpolant is not local (a sample's weight decays as 0.268^d),
+  // so one value of 1e30 would otherwise disturb every subset within ~50 px, where the clamped one
+  // fades below 1 % of the range within ~9 px. No pixel of an ordinary image is that far out.
+  float lo = -std::numeric_limits<float>::max(), hi = std::numeric_limits<float>::max();
+  {
+    const std::int64_t k = std::max<std::int64_t>(
+        1, static_cast<std::int64_t>(std::ceil(std::sqrt(static_cast<double>(width_) * height_ / 65536.0))));
+    std::vector<float> sample;
+    for (std::int64_t y = 0; y < height_; y += k)
+      for (std::int64_t x = 0; x < width_; x += k) {
+        const float v = image.at(static_cast<int>(x), static_cast<int>(y));
+        if (std::isfinite(v)) sample.push_back(v);
+      }
+    if (sample.size() >= 2) {
+      const std::size_t i0 = (sample.size() - 1) / 1000, i1 = sample.size() - 1 - i0;
+      std::nth_element(sample.begin(), sample.begin() + i0, sample.end());
+      const double p_lo = sample[i0];
+      std::nth_element(sample.begin(), sample.begin() + i1, sample.end());
+      const double p_hi = sample[i1], range = p_hi - p_lo;
+      if (range > 0.0) {
+        lo = static_cast<float>(std::max<double>(p_lo - 1000.0 * range, lo));
+        hi = static_cast<float>(std::min<double>(p_hi + 1000.0 * range, hi));
+      }
+    }
+  }
+  float peak = 0.0f;  // the largest |clamped grey level| (a max: the same for any thread count)
 #pragma omp parallel for num_threads(nt) reduction(max : peak) schedule(static)
   for (int y = 0; y < height_; ++y) {
     const float* src = image.row(y);
-    for (int x = 0; x < width_; ++x) peak = std::max(peak, std::abs(src[x]));
+    for (int x = 0; x < width_; ++x) peak = std::max(peak, std::abs(std::min(std::max(src[x], lo), hi)));
   }
   // Down to 2^100 only (not to 1): one hot pixel near the float32 limit must not push the rest of
   // the image into the subnormal range.
@@ -71,7 +99,7 @@ void BSplineImage::prepare(const ImageView& image, int threads) {
 #pragma omp for schedule(static)
     for (int y = 0; y < height_; ++y) {
       const float* src = image.row(y);
-      for (int x = 0; x < width_; ++x) line[x] = src[x] * scale;  // a power of two: exact
+      for (int x = 0; x < width_; ++x) line[x] = std::min(std::max(src[x], lo), hi) * scale;  // power of two: exact
       prefilter_line(line.data(), width_);
       float* dst = c_.data() + y * w;
       for (int x = 0; x < width_; ++x) dst[x] = static_cast<float>(line[x]);

@@ -27,7 +27,7 @@ struct Settings {
   double gain = 1.0, offset = 0.0;
   double min_std = 0.0;    // reference blocks whose grey-level std is <= this are `low_texture`
   double min_score = 0.0;  // peaks with CSM below this are `low_score` (0: accept any positive peak)
-  int threads = 0;         // OpenMP threads; 0 = OpenMP default (more than 1024 are capped: results do not depend on it)
+  int threads = 0;         // OpenMP threads; 0 = OpenMP default (more than 256 are capped: results do not depend on it)
 };
 
 // Throws std::invalid_argument (one line naming the field and what is allowed) unless every

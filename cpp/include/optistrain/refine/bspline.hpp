@@ -50,6 +50,9 @@ inline void bspline_derivative_weights(double t, double d[4]) {
 // |grey level| is beyond 2^100 (then brought to 2^100, so that no coefficient overflows float32:
 // they reach ~3x the grey levels) or below 2^-60 (then brought to [1, 2), away from underflow).
 // value() and value_gradient() undo it (exactly); the raw coefficients() carry it.
+// Grey levels more than 1000 times the image's 0.1-99.9 % range beyond it (hot pixels; none in an
+// ordinary image) are clamped to that bound first: the interpolant is not local, and one value of
+// 1e30 would otherwise ring through every subset within ~50 px.
 class BSplineImage {
  public:
   BSplineImage() = default;

@@ -45,7 +45,7 @@ struct Settings {
   double max_shift = 1.0;       // px: a result farther than this from the seed displacement diverged
   double max_gradient = 0.5;    // |du_i/dX_j| above this diverged
   double min_zncc = 0.5;        // final ZNCC below this diverged
-  int threads = 0;              // OpenMP threads; 0 = OpenMP default (more than 1024 are capped). Results do not depend on it.
+  int threads = 0;              // OpenMP threads; 0 = OpenMP default (more than 256 are capped). Results do not depend on it.
 };
 
 // Largest subset side: N^2 must fit an int.
