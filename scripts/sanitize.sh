@@ -13,11 +13,13 @@ python="${root}/.venv/bin/python"
 jobs="$(nproc 2>/dev/null || echo 2)"
 
 # float-cast-overflow is not part of GCC's "undefined" group; a double -> int conversion out of
-# range (a huge centre, a NaN) is exactly the kind of fault this build exists to catch.
-flags="-fsanitize=address,undefined,float-cast-overflow -fno-sanitize-recover=all -fno-omit-frame-pointer"
+# range (a huge centre, a NaN) is exactly the kind of fault this build exists to catch. The kernels
+# are built once (OPTISTRAIN_NO_CLONES: the AVX-512/AVX2 clones are the same source) and at -O1,
+# which keeps the build to ~4 CPU minutes (-O0 builds no faster and runs the tests 6x slower).
+flags="-fsanitize=address,undefined,float-cast-overflow -fno-sanitize-recover=all -fno-omit-frame-pointer -DOPTISTRAIN_NO_CLONES"
 cmake -S "${root}" -B "${build}" -G Ninja \
   -DCMAKE_BUILD_TYPE=RelWithDebInfo \
-  -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g" \
+  -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g1" \
   -DCMAKE_CXX_FLAGS="${flags}" \
   -DCMAKE_EXE_LINKER_FLAGS="-fsanitize=address,undefined,float-cast-overflow" \
   -DCMAKE_MODULE_LINKER_FLAGS="-fsanitize=address,undefined,float-cast-overflow" \
