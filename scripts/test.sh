@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs everything (see install.sh --dev), then runs the whole test suite: the C++ tests
-# (GoogleTest through ctest), a brief run of the C++ search benchmark, the documentation build
+# (GoogleTest through ctest), the same tests and a small Python workload under ASan + UBSan
+# (scripts/sanitize.sh), a brief run of the C++ search benchmark, the documentation build
 # (warnings are errors), the Python tests, and the wheel check (build, repair, install and test
 # the wheel of every declared CPython in a fresh venv: scripts/wheels.sh). Prints each step's time.
 set -euo pipefail
@@ -15,6 +16,7 @@ step() {
 }
 step "install (install.sh --dev)" bash scripts/install.sh --dev
 step "C++ tests" bash scripts/cpp_tests.sh
+step "sanitizers (sanitize.sh)" bash scripts/sanitize.sh
 if [[ -x bench/run_cpp_bench.sh ]]; then
   step "C++ benchmark (brief)" bash bench/run_cpp_bench.sh --benchmark_min_time=0.01
 fi

@@ -14,7 +14,7 @@ from .distributed.pair import match_in_tiles
 from .distributed.tiles import check_tiles
 from .filters import replace_outliers_arrays, smooth_arrays
 from .grid import block_grid, default_block, inside_roi
-from .images import as_pair, as_roi, brightness_map, prefilter as gaussian_prefilter
+from .images import as_pair, as_roi, brightness_map, float32_scale, prefilter as gaussian_prefilter
 from .masks import blocks_touching, mask_of, match_margin, prepare_mask, usable_pixels
 from .refinement import refine_icgn, refine_struct_for, warn_if_refinement_struggles
 
@@ -140,13 +140,14 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
     if client is not None and m.strategy != "full":
         raise ValueError('strategy="propagate" cannot run on a cluster: its waves of matches cross any tiling of the '
                          'grid; use strategy="full" with client=, or leave client out')
-    ref, cur = as_pair(ref, cur)
+    grey_scale = float32_scale(ref, cur)  # 1.0 unless float64 grey levels exceed float32's range
+    ref, cur = as_pair(ref, cur, grey_scale)
     if calibration is not None:
         ref, cur = as_pair(calibration.undistort(ref), calibration.undistort(cur))
     ref, cur = gaussian_prefilter(ref, m.prefilter), gaussian_prefilter(cur, m.prefilter)
     ref_mask, cur_mask = (prepare_mask(mask, calibration, m.prefilter) for mask in masks)
     block, step, search = resolved_geometry(ref.shape, s, SEARCH_PAIR)
-    min_std = default_min_std(ref) if m.min_std is None else m.min_std
+    min_std = default_min_std(ref) if m.min_std is None else m.min_std * grey_scale
     refining = s.refine.refine is not None
     cs = match_struct(m, block=block, search=search, min_std=min_std, threads=threads,
                       shift_iterations=0 if refining else None)  # IC-GN supersedes the image-shift refinement
@@ -161,8 +162,11 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
                   & ~blocks_touching(ref_mask, centres, block)).astype(np.uint8)
     if m.strategy == "full" and search_centres is not None:
         search_centres = np.asarray(search_centres, dtype=np.float64)
-        if search_centres.shape != centres.shape or not np.isfinite(search_centres).all():
-            raise ValueError(f"search_centres must be a finite ({len(centres)}, 2) array")
+        limit = max(ref.shape)  # a window centred farther than the image size finds nothing
+        if (search_centres.shape != centres.shape or not np.isfinite(search_centres).all()
+                or np.abs(search_centres).max(initial=0.0) > limit):
+            raise ValueError(f"search_centres must be a finite ({len(centres)}, 2) array with |values| <= "
+                             f"{limit} px (the image size)")
         search_centres = np.ascontiguousarray(np.rint(search_centres), dtype=np.int32)
     if client is not None:
         u, score, status = match_in_tiles(client, ref, cur, centres, grid_shape, step, active, cs, search_centres,
@@ -197,7 +201,7 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
                                 threshold=m.median_threshold, eps=m.median_eps)
     smooth_arrays(u, status, grid_shape, m.smooth, threads)
 
-    record = settings_record(s, block, step, search, min_std, roi is not None)
+    record = settings_record(s, block, step, search, min_std / grey_scale, roi is not None)
     record["calibration"] = None if calibration is None else calibration.to_dict()
     return Field(points=centres, u=u, score=score, status=status, grid_shape=grid_shape, settings=record, **extra)
 
@@ -231,6 +235,10 @@ def similarity_map(ref, cur, point, block: int = 32, search: int = 8, *, k: floa
     ref, cur = as_pair(ref, cur)
     block = _checked_int("block", block, 3)
     search = _checked_int("search", search, 0)
+    if block > min(ref.shape):
+        raise ValueError(f"block ({block} px) does not fit in the images ({ref.shape[1]} x {ref.shape[0]} px)")
+    if search > max(ref.shape):  # the map has (2 search + 1)^2 entries; beyond the image size all NaN
+        raise ValueError(f"search must be at most the image size ({max(ref.shape)} px), got {search}")
     try:
         x, y = (float(v) for v in point)
     except (TypeError, ValueError):

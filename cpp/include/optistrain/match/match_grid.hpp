@@ -23,16 +23,28 @@ struct BlockGrid {
 // of each cell with the search window is computed once, and a block's is the sum of its cells'
 // (m^2 times fewer multiply-adds). Cells are computed one grid row at a time (memory: m rows of
 // cells), in parallel within a row, so results do not depend on the thread count.
-//
-// The correlation sums are taken of the grey levels minus one level c0 for the whole grid (float
-// precision): `grey_offset` (default grid_grey_offset() of this grid). A sub-grid given the whole
-// grid's value, and images covering its blocks and search windows, gets the whole grid's results
-// bit for bit (tiles of one grid on several machines).
-void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& grid, const std::uint8_t* active,
-                const Settings& settings, PointResults out, std::optional<double> grey_offset = std::nullopt);
+// Throws std::invalid_argument unless rows, cols, step >= 1 and every n-pixel block of the grid
+// lies inside `ref` (checked in 64 bits). match_grid calls it before any work.
+void validate(const BlockGrid& grid, const ImageView& ref, int n);
 
-// The grey level match_grid subtracts: the mean of `ref` over the grid's blocks (block side n),
-// sampled every 4th pixel of every 4th row from the grid's top-left pixel.
-double grid_grey_offset(const ImageView& ref, const BlockGrid& grid, int n);
+// The grid's grey-level origins and scale: c0, the median of a sparse sample of the reference grid
+// area, c1 that of the mapped current image (gain, offset) over the same area, and `scale`, a power
+// of two from the reference sample's median absolute deviation. Medians, so that one huge value (a
+// hot pixel) cannot move them: c0 and c1 keep the float32 products small, the scale keeps them in
+// range for any finite grey levels. None of them changes the results more than the float rounding.
+struct GreyLevels {
+  double c0 = 0.0, c1 = 0.0, scale = 1.0;
+};
+GreyLevels grid_grey_levels(const ImageView& ref, const ImageView& cur, const BlockGrid& grid, int n, double gain,
+                            double offset);
+
+// The search window is clipped to the displacements the images allow (some block inside `cur`),
+// so work and memory are bounded by the image whatever `settings.search` is; where the cells of
+// that window would need more than 256 MiB, the blocks are searched one by one (match_points).
+// The correlation sums are taken relative to `levels` (default grid_grey_levels of this grid): a
+// sub-grid given the whole grid's levels, and images covering its blocks and search windows, gets
+// the whole grid's results bit for bit (tiles of one grid on several machines).
+void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& grid, const std::uint8_t* active,
+                const Settings& settings, PointResults out, std::optional<GreyLevels> levels = std::nullopt);
 
 }  // namespace optistrain::match

@@ -30,7 +30,7 @@ Every point is measured independently of the others by the same core code on the
 with the same plain settings (core structs are sent as their fields, :func:`~optistrain.native.struct_fields`,
 and rebuilt on the worker with one OpenMP thread: results do not depend on the thread count).
 The shared-cell full search (``core.match_grid``) subtracts one grey level from the images for
-float precision; a tile is given the whole grid's (``grey_offset``), so a sub-grid gives the same
+float precision; a tile is given the whole grid's (``grey_levels``), so a sub-grid gives the same
 sums as the whole grid. A worker that dies is replaced and its tasks are run again (Dask), which
 changes nothing, since a task depends only on its inputs.
 

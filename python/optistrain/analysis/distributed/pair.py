@@ -5,7 +5,7 @@ crops of the two images that cover its blocks and search windows, never the whol
 The result equals ``core.match_grid`` (or ``core.match_points`` with search centres) on the whole
 images bit for bit: every point's search reads only pixels inside its crop or outside the image
 (where the crop's edge is the image's), positions are integers, and a grid tile subtracts the whole
-grid's grey offset (``core.grid_grey_offset``). Everything else of ``match`` (prefilter,
+grid's grey levels (``core.grid_grey_levels``). Everything else of ``match`` (prefilter,
 undistortion, brightness map, IC-GN refinement, outliers, smoothing) runs on the client.
 
 The crops travel inside their tasks rather than scattered: a task then holds all it needs, so
@@ -71,7 +71,7 @@ def match_in_tiles(client, ref: np.ndarray, cur: np.ndarray, centres: np.ndarray
     origins = np.rint(centres - (block - 1) / 2.0).astype(np.int64)  # top-left pixels (on the lattice)
     grey = None
     if search_centres is None:
-        grey = core.grid_grey_offset(ref, int(origins[0, 0]), int(origins[0, 1]), step, rows, cols, block)
+        grey = core.grid_grey_levels(ref, cur, int(origins[0, 0]), int(origins[0, 1]), step, rows, cols, settings)
     fields = struct_fields(settings)
     u, score, status = np.empty((n, 2)), np.empty(n), np.empty(n, dtype=np.uint8)
     smallest = math.ceil((ref.nbytes + cur.nbytes) / MAX_TASK_BYTES)

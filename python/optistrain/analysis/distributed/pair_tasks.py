@@ -8,7 +8,7 @@ from ...native import core, struct_from_fields
 __all__ = ["csm_tile"]
 
 
-def csm_tile(images: list, geometry: dict, match_fields: dict, grey_offset: float | None):
+def csm_tile(images: list, geometry: dict, match_fields: dict, grey_levels: tuple | None):
     """``core.match_grid`` (``geometry["kind"] == "grid"``: x0, y0, step, rows, cols) or
     ``core.match_points`` ("points": centres, search_centres) of one tile, in the crops' pixel
     coordinates; `images` is the (ref, cur) crop pair. Returns (u, score, status)."""
@@ -18,6 +18,6 @@ def csm_tile(images: list, geometry: dict, match_fields: dict, grey_offset: floa
     if geometry["kind"] == "grid":
         g = geometry
         return core.match_grid(ref, cur, g["x0"], g["y0"], g["step"], g["rows"], g["cols"], active, settings,
-                               grey_offset=grey_offset)
+                               grey_levels=grey_levels)
     return core.match_points(ref, cur, geometry["centres"], geometry["search_centres"], active, settings)
 
