@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 import optistrain
-from optistrain import _core, synthetic
-from optistrain.grid import block_grid
+from optistrain import synthetic
+from optistrain.native import core as _core
+from optistrain.analysis.grid import block_grid
 
 FLT_MAX = float(np.finfo(np.float32).max)
 SHIFT = (1.3, -0.7)

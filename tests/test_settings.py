@@ -79,8 +79,10 @@ def test_flat_overrides_and_errors():
         Settings.default().replace(blok=3)
     with pytest.raises(TypeError, match="block must be an integer"):
         Settings.default().replace(block=2.5)
-    with pytest.raises(ValueError, match="block must be an integer from 3 to 4096"):
+    with pytest.raises(ValueError, match="block must be <= 2147483647"):
         Settings.default().replace(block=2**31)
+    with pytest.raises(ValueError, match="block must be an integer from 3 to 4096"):
+        Settings.default().replace(block=5000)
     with pytest.raises(ValueError, match="only applies with refine"):
         Settings.default().replace(shape="quadratic")
     with pytest.raises(ValueError, match="'update' is a track option and does not apply to match"):

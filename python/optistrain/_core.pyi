@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy
 import numpy.typing
 import typing
-__all__: list[str] = ['BSplineImage', 'MatchSettings', 'PropagationSettings', 'RefineOutcome', 'RefineSettings', 'RefineShape', 'Status', 'StrainMeasure', 'Subpixel', 'csm_surface', 'fill_lost', 'gaussian_smooth', 'grid_grey_offset', 'interpolate_displacement', 'match_grid', 'match_points', 'match_propagate', 'refine_points', 'replace_anomalous_rms', 'replace_normalized_median', 'strain_gradient', 'strain_measures']
+__all__: list[str] = ['BSplineImage', 'MatchSettings', 'PropagationSettings', 'RefineOutcome', 'RefineSettings', 'RefineShape', 'Status', 'StrainMeasure', 'Subpixel', 'csm_surface', 'fill_lost', 'gaussian_smooth', 'grid_grey_levels', 'interpolate_displacement', 'match_grid', 'match_points', 'match_propagate', 'refine_points', 'replace_anomalous_rms', 'replace_normalized_median', 'strain_gradient', 'strain_measures']
 class Status:
     """
     Per-point status codes (optistrain/status.hpp).
@@ -441,17 +441,17 @@ def gaussian_smooth(u: numpy.typing.NDArray[numpy.float64], status: numpy.typing
     """
     In place Gaussian smoothing of the valid points (sigma in grid units).
     """
-def grid_grey_offset(ref: numpy.typing.NDArray[numpy.float32], x0: typing.SupportsInt | typing.SupportsIndex, y0: typing.SupportsInt | typing.SupportsIndex, step: typing.SupportsInt | typing.SupportsIndex, rows: typing.SupportsInt | typing.SupportsIndex, cols: typing.SupportsInt | typing.SupportsIndex, block: typing.SupportsInt | typing.SupportsIndex) -> float:
+def grid_grey_levels(ref: numpy.typing.NDArray[numpy.float32], cur: numpy.typing.NDArray[numpy.float32], x0: typing.SupportsInt | typing.SupportsIndex, y0: typing.SupportsInt | typing.SupportsIndex, step: typing.SupportsInt | typing.SupportsIndex, rows: typing.SupportsInt | typing.SupportsIndex, cols: typing.SupportsInt | typing.SupportsIndex, settings: MatchSettings) -> tuple[float, float, float]:
     """
-    The grey level match_grid subtracts for a block grid (mean of ref over its blocks).
+    (c0, c1, scale): the grey-level origins and scale match_grid takes its sums relative to for a block grid.
     """
 def interpolate_displacement(points: numpy.typing.NDArray[numpy.float64], u: numpy.typing.NDArray[numpy.float64], valid: numpy.typing.NDArray[numpy.uint8], rows: typing.SupportsInt | typing.SupportsIndex, cols: typing.SupportsInt | typing.SupportsIndex, window: typing.SupportsInt | typing.SupportsIndex, query: numpy.typing.NDArray[numpy.float64], order: typing.SupportsInt | typing.SupportsIndex = 1, threads: typing.SupportsInt | typing.SupportsIndex = 0) -> tuple[numpy.typing.NDArray[numpy.float64], numpy.typing.NDArray[numpy.uint8]]:
     """
     Displacement (m, 2) at query points by a local plane (order 1) or quadratic (order 2) fit, and its (m,) validity.
     """
-def match_grid(ref: numpy.typing.NDArray[numpy.float32], cur: numpy.typing.NDArray[numpy.float32], x0: typing.SupportsInt | typing.SupportsIndex, y0: typing.SupportsInt | typing.SupportsIndex, step: typing.SupportsInt | typing.SupportsIndex, rows: typing.SupportsInt | typing.SupportsIndex, cols: typing.SupportsInt | typing.SupportsIndex, active: typing.Any, settings: MatchSettings, grey_offset: typing.SupportsFloat | typing.SupportsIndex | None = None) -> tuple:
+def match_grid(ref: numpy.typing.NDArray[numpy.float32], cur: numpy.typing.NDArray[numpy.float32], x0: typing.SupportsInt | typing.SupportsIndex, y0: typing.SupportsInt | typing.SupportsIndex, step: typing.SupportsInt | typing.SupportsIndex, rows: typing.SupportsInt | typing.SupportsIndex, cols: typing.SupportsInt | typing.SupportsIndex, active: typing.Any, settings: MatchSettings, grey_levels: tuple[typing.SupportsFloat | typing.SupportsIndex, typing.SupportsFloat | typing.SupportsIndex, typing.SupportsFloat | typing.SupportsIndex] | None = None) -> tuple:
     """
-    Full search on a rows x cols block grid (top-left of block (i, j) at x0 + j step, y0 + i step), sharing correlations between overlapping blocks; returns (u, score, status). grey_offset: the grey level subtracted for the correlation sums (default grid_grey_offset of this grid; give a whole grid's value to a sub-grid of it to get the whole grid's results bit for bit).
+    Full search on a rows x cols block grid (top-left of block (i, j) at x0 + j step, y0 + i step), sharing correlations between overlapping blocks; returns (u, score, status). grey_levels: (c0, c1, scale) the correlation sums are taken relative to (default grid_grey_levels of this grid; give a whole grid's to a sub-grid of it to get the whole grid's results bit for bit).
     """
 def match_points(ref: numpy.typing.NDArray[numpy.float32], cur: numpy.typing.NDArray[numpy.float32], centres: numpy.typing.NDArray[numpy.float64], search_centres: typing.Any, active: typing.Any, settings: MatchSettings) -> tuple:
     """

@@ -238,7 +238,7 @@ def similarity_map(ref, cur, point, block: int = 32, search: int = 8, *, k: floa
     if block > min(ref.shape):
         raise ValueError(f"block ({block} px) does not fit in the images ({ref.shape[1]} x {ref.shape[0]} px)")
     if search > max(ref.shape):  # the map has (2 search + 1)^2 entries; beyond the image size all NaN
-        raise ValueError(f"search must be at most the image size ({max(ref.shape)} px), got {search}")
+        raise ValueError(f"search must be <= {max(ref.shape)} px (the image size), got {search}")
     try:
         x, y = (float(v) for v in point)
     except (TypeError, ValueError):

@@ -38,10 +38,10 @@ class MatchSettings:
 
     block: int | None = option(None, "block side", "int", unit="px", minimum=3, maximum=4096,
                                auto="by image size: 16 px up to 1 Mpx, 32 px up to 5 Mpx, 64 px above (method.md §2)")
-    step: int | None = option(None, "grid spacing of the points", "int", unit="px", minimum=1, maximum=65536,
+    step: int | None = option(None, "grid spacing of the points", "int", unit="px", minimum=1,
                               auto="block // 2")
     search: int | None = option(None, "half-width of the integer search window around each point's search centre",
-                                "int", unit="px", minimum=0, maximum=65536,
+                                "int", unit="px", minimum=0,
                                 auto=f"{SEARCH_PAIR} for an image pair; {SEARCH_TRACK} around the predicted position when "
                                 "tracking")
     k: float = option(0.2, "CSM weight of the NMSE term, CSM = R / (1 + k NMSE); 0 gives plain ZNCC", "float",
@@ -79,10 +79,9 @@ class MatchSettings:
                                    auto="0.3 % of the reference image's grey-level range")
     min_score: float = option(0.5, "peaks with CSM below this are low_score (no reliable match)", "float",
                               minimum=-1.0, maximum=1.0)
-    seeds: int = option(9, "strategy = 'propagate': number of full-search seed points", "int", minimum=1,
-                        maximum=10000)
+    seeds: int = option(9, "strategy = 'propagate': number of full-search seed points", "int", minimum=1)
     local_search: int = option(2, "strategy = 'propagate': search half-width around a neighbour's displacement",
-                               "int", unit="px", minimum=1, maximum=1024)
+                               "int", unit="px", minimum=1)
     collapse: float = option(0.75, "strategy = 'propagate': a full search where the score falls below this times "
                              "the neighbour's", "float", minimum=0.0, maximum=1.0)
     prefilter: float = option(0.0, "Gaussian blur of both images before matching, sigma (0: off; 0.5-1.5 for very "
@@ -162,8 +161,8 @@ class RunSettings:
     area: float | None = option(None, "cross-section area of the specimen (stress = force / area)", "float",
                                 unit="mm^2", minimum=1e-12)
     gauges: tuple = option((), "virtual gauges read from the displacement field", "gauges")
-    threads: int | None = option(None, "OpenMP threads; results do not depend on it", "int", minimum=1,
-                                 maximum=4096, auto="all cores")
+    threads: int | None = option(None, "OpenMP threads (more than 256 are capped); results do not depend on it",
+                                 "int", minimum=1, auto="all cores")
     out: str = option("results.h5", "results file (HDF5) to write", "path")
 
 

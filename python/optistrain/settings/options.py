@@ -173,7 +173,9 @@ class Option:
             raise bad()
         if self.minimum is not None and value < self.minimum:
             raise bad()
-        if kind == "int" and value > (INT_MAX if self.maximum is None else self.maximum):
+        if kind == "int" and value > INT_MAX:
+            raise SettingsError(f"{name} must be <= {INT_MAX}, got {value!r} (the core's integers are 32-bit)")
+        if kind == "int" and self.maximum is not None and value > self.maximum:
             raise bad()
         if kind == "float" and self.maximum is not None and value > self.maximum:
             raise bad()
