@@ -39,7 +39,7 @@ export UBSAN_OPTIONS="halt_on_error=1:print_stacktrace=1"
 # __cxa_throw interceptor needs the real one at start-up).
 site="${build}/site/optistrain"
 rm -rf "${site}" && mkdir -p "${site}"
-cp "${root}"/python/optistrain/*.py "${site}/"
+cp -r "${root}"/python/optistrain/. "${site}/"   # the whole package, its layers included
 cp "${build}"/cpp/_core*.so "${site}/"
 ASAN_OPTIONS="${ASAN_OPTIONS}:detect_leaks=0" LD_PRELOAD="$(g++ -print-file-name=libasan.so):$(g++ -print-file-name=libstdc++.so)" \
   OMP_NUM_THREADS=2 "${python}" "${root}/scripts/sanitize_workload.py" "${build}/site"
