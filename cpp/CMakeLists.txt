@@ -17,8 +17,10 @@ add_library(optistrain_core STATIC
 target_include_directories(optistrain_core PUBLIC include PRIVATE src)
 target_include_directories(optistrain_core SYSTEM PRIVATE ${CERES_INCLUDE_DIR})
 target_link_libraries(optistrain_core PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX)
-# No errno from sqrt target_compile_options(optistrain_core PRIVATE -Wall -Wextra) co.: lets GCC vectorise loops that call them (results are unchanged).
-target_compile_options(optistrain_core PRIVATE -Wall -Wextra -fno-math-errno)
+# No errno from sqrt and co., and no FP traps (never enabled here): lets GCC vectorise loops that call
+# them or select on a float comparison (csm_from_sums); neither reorders any arithmetic, so results are
+# unchanged bit for bit.
+target_compile_options(optistrain_core PRIVATE -Wall -Wextra -fno-math-errno -fno-trapping-math)
 if(OPTISTRAIN_ARCH)
   target_compile_options(optistrain_core PRIVATE -march=${OPTISTRAIN_ARCH})
 endif()

@@ -11,6 +11,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include "clones.hpp"
 #include "match/grey_scale.hpp"
@@ -30,18 +31,21 @@ namespace {
 OPTISTRAIN_CLONES
 void csm_from_sums(const double* x, const double* s1, const double* q1, std::size_t cells, double M, double alpha,
                    double e, double s_tt, double n, double k, double* out) {
-  const double floor_b = 1e-12 * s_tt, inv_n = 1.0 / n, ssd0 = s_tt + n * e * e;
+  const double floor_b = 1e-12 * s_tt, inv_n = 1.0 / n, inv_stt = 1.0 / s_tt, ssd0 = s_tt + n * e * e;
   for (std::size_t i = 0; i < cells; ++i) {
     const double s_tb = x[i] + alpha - M * s1[i];
     const double v_b = q1[i] - s1[i] * s1[i] * inv_n;
-    const double nmse = std::max(0.0, (ssd0 - 2.0 * s_tb + q1[i] + 2.0 * e * s1[i]) / s_tt);
+    const double nmse = std::max(0.0, (ssd0 - 2.0 * s_tb + q1[i] + 2.0 * e * s1[i]) * inv_stt);
     // The sums need double (they cancel); the final sqrt and division are safe in float and
     // twice as fast: CSM = S_tb / (sqrt(S_tt V_b) (1 + k NMSE)). The scaling keeps S_tt near
     // n^2, so the float product only overflows where V_b is astronomically larger, i.e. where
     // the true CSM is 0 to float precision anyway.
     const float den = std::sqrt(static_cast<float>(std::max(v_b, floor_b) * s_tt)) * static_cast<float>(1.0 + k * nmse);
     const float csm = static_cast<float>(s_tb) / den;
-    out[i] = (v_b > floor_b && std::isfinite(csm)) ? csm : 0.0;  // a constant candidate correlates with nothing
+    // A constant candidate correlates with nothing; NaN and inf fail the second test. (Bitwise &:
+    // no branch, so the loop still vectorises.)
+    const bool usable = (v_b > floor_b) & (std::fabs(csm) <= std::numeric_limits<float>::max());
+    out[i] = usable ? csm : 0.0;
   }
 }
 
@@ -51,47 +55,165 @@ double median(double* v, int count) {
   return v[count / 2];
 }
 
-// out[i] = sum_{j < n} x[i + j] for 0 <= i < count; x holds count + n - 1 values and is
-// overwritten. By doubling: after the pass for `span`, x[i] is the sum of the 2 span values from
-// i, and out adds the levels of n's binary digits. No value is ever subtracted (a sliding sum
-// would subtract it again, and a huge one would wipe out every later sum), so each sum holds
-// exactly its own n values, with about log2(n) roundings.
-inline void window_sums(double* x, int n, int count, double* out) {
-  std::fill(out, out + count, 0.0);
-  int offset = 0, valid = count + n - 1;  // entries of x that hold a whole sum of `span` values
-  for (int span = 1;; span *= 2) {
-    if (n & span) {
-      for (int i = 0; i < count; ++i) out[i] += x[i + offset];
+// Sums of n consecutive values along the rows of two row-major arrays x, y of `rows` rows of
+// `cols` (overwritten): out_x[r][i] = sum_{j < n} x[r][i + j] for i < cols - n + 1, same for y.
+// By doubling: after the pass for `span`, x[k] is the sum of the 2 span values from k, and acc adds
+// the levels of n's binary digits, so how a sum is grouped depends on n alone. The passes run over
+// the whole arrays at once (entries whose span crosses a row end are never read), so the loops
+// are long and vectorise; `acc` holds 2 rows x cols doubles.
+inline void window_sums_along_rows(double* x, double* y, int rows, int cols, int n, double* acc, double* out_x,
+                                   double* out_y) {
+  const std::size_t len = static_cast<std::size_t>(rows) * cols;
+  double *ax = acc, *ay = acc + len;
+  std::size_t offset = 0;
+  for (std::size_t span = 1;; span *= 2) {
+    if ((n & span) && offset == 0) {  // the lowest digit: acc starts as that level (0 + v is v)
+      std::copy(x, x + len, ax), std::copy(y, y + len, ay);
+      offset = span;
+    } else if (n & span) {
+      for (std::size_t k = 0; k + offset < len; ++k) ax[k] += x[k + offset], ay[k] += y[k + offset];
       offset += span;
     }
-    if (2 * span > n) break;
-    valid -= span;
-    for (int i = 0; i < valid; ++i) x[i] += x[i + span];
+    if (2 * span > static_cast<std::size_t>(n)) break;
+    for (std::size_t k = 0; k + span < len; ++k) x[k] += x[k + span], y[k] += y[k + span];
   }
+  const int nx = cols - n + 1;
+  for (int r = 0; r < rows; ++r)
+    for (int i = 0; i < nx; ++i) {
+      out_x[static_cast<std::size_t>(r) * nx + i] = ax[static_cast<std::size_t>(r) * cols + i];
+      out_y[static_cast<std::size_t>(r) * nx + i] = ay[static_cast<std::size_t>(r) * cols + i];
+    }
 }
 
-// The same along the rows of a row-major array of `width` columns: row i of `out` (count rows)
-// is the sum of rows i .. i + n - 1 of x (count + n - 1 rows, overwritten). The inner loops run
-// along the rows and vectorise.
-inline void window_sums_rows(double* x, std::size_t width, int n, int count, double* out) {
-  std::fill(out, out + static_cast<std::size_t>(count) * width, 0.0);
-  int offset = 0, valid = count + n - 1;
-  for (int span = 1;; span *= 2) {
-    if (n & span) {
-      for (int i = 0; i < count; ++i) {
-        double* o = out + static_cast<std::size_t>(i) * width;
-        const double* a = x + static_cast<std::size_t>(i + offset) * width;
-        for (std::size_t c = 0; c < width; ++c) o[c] += a[c];
+// n x n box sums of v and v^2 over a rows x cols float array (rows `stride` apart) whose first
+// row is image row y0, for the (rows - n + 1) x (cols - n + 1) candidates: out_s/out_q, row-major.
+// In double and without any subtraction (a sliding sum subtracts each value again, so a huge one,
+// a hot pixel, would wipe out every later sum), so each sum holds exactly its own n^2 values:
+//   along the columns by van Herk / Gil-Werman: image rows are cut into segments [k n, k n + n),
+//   and the window from row y is the suffix of y's segment plus the prefix of the next one;
+//   along the rows by doubling (window_sums_along_rows).
+// Segments are anchored at image rows, so a candidate's sums (and their rounding) do not depend on
+// the window it is evaluated in. `scratch` holds 2 (rows + ny + 1) cols doubles.
+OPTISTRAIN_CLONES
+void box_sums(const float* v, std::size_t stride, int rows, int cols, int n, int y0, double* scratch, double* out_s,
+              double* out_q) {
+  const int ny = rows - n + 1;
+  const std::size_t w = static_cast<std::size_t>(cols);
+  double* pre_s = scratch;                                 // rows x cols: prefix within a segment
+  double* pre_q = pre_s + static_cast<std::size_t>(rows) * w;
+  double* col_s = pre_q + static_cast<std::size_t>(rows) * w;  // ny x cols: column sums, then row levels
+  double* col_q = col_s + static_cast<std::size_t>(ny) * w;
+  double* suf_s = col_q + static_cast<std::size_t>(ny) * w;  // one row: the running suffix
+  double* suf_q = suf_s + w;
+  auto starts_segment = [&](int r) { return (y0 + r) % n == 0; };  // y0 + r >= 0
+  for (int r = 0; r < rows; ++r) {
+    const float* a = v + static_cast<std::size_t>(r) * stride;
+    double *ps = pre_s + r * w, *pq = pre_q + r * w;
+    if (r == 0 || starts_segment(r)) {
+      for (std::size_t c = 0; c < w; ++c) {
+        const double x = a[c];
+        ps[c] = x, pq[c] = x * x;
       }
-      offset += span;
+    } else {
+      const double *ps0 = ps - w, *pq0 = pq - w;
+      for (std::size_t c = 0; c < w; ++c) {
+        const double x = a[c];
+        ps[c] = ps0[c] + x, pq[c] = pq0[c] + x * x;
+      }
     }
-    if (2 * span > n) break;
-    valid -= span;
-    for (int i = 0; i < valid; ++i) {
-      double* o = x + static_cast<std::size_t>(i) * width;
-      const double* a = x + static_cast<std::size_t>(i + span) * width;
-      for (std::size_t c = 0; c < width; ++c) o[c] += a[c];
+  }
+  // Suffixes from the last row whose segment is whole in the array (the window of row ny - 1 ends
+  // at rows - 1, so every suffix needed ends at a segment's last row, inside the array).
+  for (int r = ny - 1; r >= 0; --r) {
+    const float* a = v + static_cast<std::size_t>(r) * stride;
+    const bool last = r == ny - 1 ? true : starts_segment(r + 1);
+    if (last) {
+      // The suffix of row r runs to the end of its segment, row e = r + n - 1 - (y0 + r) % n.
+      const int e = r + n - 1 - (y0 + r) % n;
+      for (std::size_t c = 0; c < w; ++c) suf_s[c] = 0.0, suf_q[c] = 0.0;
+      for (int rr = e; rr > r; --rr) {
+        const float* b = v + static_cast<std::size_t>(rr) * stride;
+        for (std::size_t c = 0; c < w; ++c) {
+          const double x = b[c];
+          suf_s[c] += x, suf_q[c] += x * x;
+        }
+      }
     }
+    for (std::size_t c = 0; c < w; ++c) {
+      const double x = a[c];
+      suf_s[c] += x, suf_q[c] += x * x;
+    }
+    double *cs = col_s + r * w, *cq = col_q + r * w;
+    if (starts_segment(r)) {  // the window is the whole segment
+      for (std::size_t c = 0; c < w; ++c) cs[c] = suf_s[c], cq[c] = suf_q[c];
+    } else {
+      const double *ps = pre_s + (r + n - 1) * w, *pq = pre_q + (r + n - 1) * w;
+      for (std::size_t c = 0; c < w; ++c) cs[c] = suf_s[c] + ps[c], cq[c] = suf_q[c] + pq[c];
+    }
+  }
+  window_sums_along_rows(col_s, col_q, ny, cols, n, pre_s, out_s, out_q);  // the prefixes are spent
+}
+
+// The block's statistics and its zero-mean template, scaled by grey_scale(std), in float.
+struct BlockStats {
+  double mean = 0.0, s_tt = 0.0, scale = 1.0, tmpl_sum = 0.0;
+  bool textured = false;  // std > min_std (and finite)
+};
+
+// Mean and variance in double (exact enough for any float32 grey levels: no overflow below
+// 1e150). Each sum runs down the columns first (`col`: n doubles of scratch, the loops over c
+// vectorise) and then across them: a fixed order, never changed by the thread count.
+OPTISTRAIN_CLONES
+BlockStats block_template(const float* block, std::ptrdiff_t stride, int n, double min_std, float* tmpl, double* col) {
+  BlockStats st;
+  const double nn = static_cast<double>(n) * n;
+  auto total = [&] {
+    double sum = 0.0;
+    for (int c = 0; c < n; ++c) sum += col[c];
+    return sum;
+  };
+  std::fill(col, col + n, 0.0);
+  for (int r = 0; r < n; ++r) {
+    const float* row = block + r * stride;
+    for (int c = 0; c < n; ++c) col[c] += row[c];
+  }
+  const double mean = total() / nn;
+  std::fill(col, col + n, 0.0);
+  for (int r = 0; r < n; ++r) {
+    const float* row = block + r * stride;
+    for (int c = 0; c < n; ++c) {
+      const double t = row[c] - mean;
+      col[c] += t * t;
+    }
+  }
+  const double s_tt = total();
+  const double std_a = std::sqrt(s_tt / nn);
+  st.mean = mean, st.s_tt = s_tt;
+  st.textured = s_tt > 0.0 && std::isfinite(s_tt) && std_a > min_std;
+  if (!st.textured) return st;
+  const double scale = grey_scale(std_a);  // the scaled template's std is in [1, 2)
+  std::fill(col, col + n, 0.0);
+  for (int r = 0; r < n; ++r) {
+    const float* row = block + r * stride;
+    float* t = tmpl + static_cast<std::size_t>(r) * n;
+    for (int c = 0; c < n; ++c) {
+      t[c] = static_cast<float>((row[c] - mean) * scale);
+      col[c] += t[c];
+    }
+  }
+  st.scale = scale, st.tmpl_sum = total();
+  return st;
+}
+
+// dst = gain * src + shift over `rows` rows of `cols` floats, each row zero-padded to `row_len`.
+OPTISTRAIN_CLONES
+void fill_area(const float* src, std::ptrdiff_t src_stride, int rows, int cols, float gain, float shift, float* dst,
+               int row_len) {
+  for (int r = 0; r < rows; ++r) {
+    const float* s = src + r * src_stride;
+    float* d = dst + static_cast<std::size_t>(r) * row_len;
+    for (int c = 0; c < cols; ++c) d[c] = gain * s[c] + shift;
+    for (int c = cols; c < row_len; ++c) d[c] = 0.0f;
   }
 }
 
@@ -109,36 +231,12 @@ Status CsmSurface::set_block(const ImageView& ref, int x0, int y0, int n, double
   n_ = 0;
   if (n <= 0 || !ref.contains_rect(x0, y0, n, n)) return Status::outside;
 
-  // Mean and variance in double (exact enough for any float32 grey levels: no overflow below
-  // 1e150), then the zero-mean template, scaled, in float.
   const std::size_t nn = static_cast<std::size_t>(n) * n;
-  double sum = 0.0;
-  for (int r = 0; r < n; ++r) {
-    const float* row = ref.row(y0 + r) + x0;
-    for (int c = 0; c < n; ++c) sum += row[c];
-  }
-  const double mean = sum / static_cast<double>(nn);
-  double s_tt = 0.0;
-  for (int r = 0; r < n; ++r) {
-    const float* row = ref.row(y0 + r) + x0;
-    for (int c = 0; c < n; ++c) {
-      const double t = row[c] - mean;
-      s_tt += t * t;
-    }
-  }
-  const double std_a = std::sqrt(s_tt / static_cast<double>(nn));
-  if (!(s_tt > 0.0) || !std::isfinite(s_tt) || std_a <= min_std) return Status::low_texture;
-  const double scale = grey_scale(std_a);  // the scaled template's std is in [1, 2)
   tmpl_.resize(nn);
-  double tmpl_sum = 0.0;
-  for (int r = 0; r < n; ++r) {
-    const float* row = ref.row(y0 + r) + x0;
-    for (int c = 0; c < n; ++c) {
-      const float t = static_cast<float>((row[c] - mean) * scale);
-      tmpl_[static_cast<std::size_t>(r) * n + c] = t;
-      tmpl_sum += t;
-    }
-  }
+  col_.resize(n);
+  const BlockStats st = block_template(ref.row(y0) + x0, ref.stride, n, min_std, tmpl_.data(), col_.data());
+  if (!st.textured) return Status::low_texture;
+  const double mean = st.mean, s_tt = st.s_tt, scale = st.scale, tmpl_sum = st.tmpl_sum;
   n_ = n, mean_ = mean, s_tt_ = s_tt, scale_ = scale, tmpl_sum_ = tmpl_sum;
   return Status::ok;
 }
@@ -167,61 +265,44 @@ Status CsmSurface::search(const ImageView& cur, int x0, int y0, const Window& wa
   window_ = w;
   const int nx = static_cast<int>(w.width()), ny = static_cast<int>(w.height());
 
-  // cur's own grey-level origin c1: the median of 5 x 5 (mapped) samples of cur over the block's
-  // own position, which one hot pixel cannot move far and which does not depend on the window (a
-  // candidate's CSM is the same whichever window it is evaluated in); over the search area where
-  // that position is outside cur.
+  // cur's own grey-level origin c1: with shared sums, theirs; else the median of 5 x 5 (mapped)
+  // samples of cur over the block's own position, which one hot pixel cannot move far and which
+  // does not depend on the window (a candidate's CSM is the same whichever window it is evaluated
+  // in); over the search area where that position is outside cur.
   const int area_rows = n + ny - 1, area_cols = n + nx - 1;
   const int ax = x0 + static_cast<int>(w.dx_min), ay = y0 + static_cast<int>(w.dy_min);
-  const bool own = cur.contains_rect(x0, y0, n, n);
-  const int sx = own ? x0 : ax, sy = own ? y0 : ay, sw = own ? n : area_cols, sh = own ? n : area_rows;
-  double samples[25];
-  for (int i = 0; i < 5; ++i)
-    for (int j = 0; j < 5; ++j) samples[5 * i + j] = gain * cur.at(sx + j * (sw - 1) / 4, sy + i * (sh - 1) / 4) + offset;
+  double level = raw ? raw->c1 : 0.0;
+  if (!raw) {
+    const bool own = cur.contains_rect(x0, y0, n, n);
+    const int sx = own ? x0 : ax, sy = own ? y0 : ay, sw = own ? n : area_cols, sh = own ? n : area_rows;
+    double samples[25];
+    for (int i = 0; i < 5; ++i)
+      for (int j = 0; j < 5; ++j)
+        samples[5 * i + j] = gain * cur.at(sx + j * (sw - 1) / 4, sy + i * (sh - 1) / 4) + offset;
+    level = median(samples, 25);
+  }
 
   // Search area b1 = (gain * b + offset - c1) * scale, zero-padded to whole lane groups; c1 is then
   // the level the float shift actually subtracts.
   const int row_len = correlate_row_length(n, nx);
   area_.resize(static_cast<std::size_t>(area_rows) * row_len);
   const float fgain = static_cast<float>(gain * scale);
-  const float fshift = static_cast<float>((offset - median(samples, 25)) * scale);
+  const float fshift = static_cast<float>((offset - level) * scale);
   const double c1 = offset - static_cast<double>(fshift) / scale;
-  for (int r = 0; r < area_rows; ++r) {
-    const float* src = cur.row(ay + r) + ax;
-    float* dst = area_.data() + static_cast<std::size_t>(r) * row_len;
-    for (int c = 0; c < area_cols; ++c) dst[c] = fgain * src[c] + fshift;
-    std::fill(dst + area_cols, dst + row_len, 0.0f);
-  }
-
-  // n x n box sums of b1 and b1^2 for every candidate, in double: along each area row, then
-  // along the columns of those row sums (window_sums: no subtraction, so no cancellation).
-  const std::size_t cells = static_cast<std::size_t>(nx) * ny;
-  const std::size_t rows_x_nx = static_cast<std::size_t>(area_rows) * nx;
-  row_s_.resize(area_cols), row_q_.resize(area_cols);
-  hs_.resize(rows_x_nx), hq_.resize(rows_x_nx);  // every entry is written below
-  for (int r = 0; r < area_rows; ++r) {
-    const float* a = area_.data() + static_cast<std::size_t>(r) * row_len;
-    for (int c = 0; c < area_cols; ++c) {
-      const double v = a[c];
-      row_s_[c] = v, row_q_[c] = v * v;
-    }
-    window_sums(row_s_.data(), n, nx, hs_.data() + static_cast<std::size_t>(r) * nx);
-    window_sums(row_q_.data(), n, nx, hq_.data() + static_cast<std::size_t>(r) * nx);
-  }
-  box_s_.resize(cells), box_q_.resize(cells);
-  window_sums_rows(hs_.data(), nx, n, ny, box_s_.data());
-  window_sums_rows(hq_.data(), nx, n, ny, box_q_.data());
+  fill_area(cur.row(ay) + ax, cur.stride, area_rows, area_cols, fgain, fshift, area_.data(), row_len);
 
   // The correlation term of each candidate, scaled, and the constants that complete S_tb:
   //   kernel:      x = sum t b1,               S_tb = x + (c1 - mean) T          (T = sum t, ~0)
   //   shared sums: x = sum (a - c0)(b - rc1),  S_tb = x - M s1 + n M (rc1 - c1)  (M = mean - c0)
-  // (sum t (b - mean) = sum t b1 + (c1 - mean) sum t; sum (a - c0) = n M).
+  // (sum t (b - mean) = sum t b1 + (c1 - mean) sum t; sum (a - c0) = n M). The kernel runs first,
+  // while the area and the template are still in L1.
+  const std::size_t cells = static_cast<std::size_t>(nx) * ny;
   raw_.resize(cells);
   const double nd = static_cast<double>(nn);
   double M = 0.0, alpha = 0.0;
   if (raw) {
     const Window& rw = raw->window;
-    const double scale2 = scale * scale;  // a power of two: exact
+    const double scale2 = (scale / raw->scale) * (scale / raw->scale);  // a power of two: exact
     for (int dy = 0; dy < ny; ++dy)
       for (int dx = 0; dx < nx; ++dx)
         raw_[static_cast<std::size_t>(dy) * nx + dx] =
@@ -234,6 +315,11 @@ Status CsmSurface::search(const ImageView& cur, int x0, int y0, const Window& wa
     std::copy(corr_.begin(), corr_.end(), raw_.begin());
     alpha = (c1 - mean_) * scale * tmpl_sum_;
   }
+
+  // n x n box sums of b1 and b1^2 for every candidate, in double and without subtraction.
+  box_scratch_.resize(2 * (static_cast<std::size_t>(area_rows) + ny + 1) * area_cols);
+  box_s_.resize(cells), box_q_.resize(cells);
+  box_sums(area_.data(), row_len, area_rows, area_cols, n, ay, box_scratch_.data(), box_s_.data(), box_q_.data());
 
   values_.resize(cells);
   csm_from_sums(raw_.data(), box_s_.data(), box_q_.data(), cells, M, alpha, (c1 - mean_) * scale,

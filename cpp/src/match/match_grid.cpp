@@ -140,7 +140,6 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
   const float fc0 = static_cast<float>(grey.c0), fscale = static_cast<float>(grey.scale);
   const float fgain = static_cast<float>(s.gain * grey.scale);
   const float fshift = static_cast<float>((s.offset - grey.c1) * grey.scale);
-  const double unscale = 1.0 / (grey.scale * grey.scale);  // a power of two: exact
   // The levels the float cells actually subtract (c0, c1 rounded to float, scaled): what the sums are relative to.
   const double c0 = fc0, c1 = s.offset - static_cast<double>(fshift) / grey.scale;
   auto is_active = [&](std::ptrdiff_t i) { return !active || active[i]; };
@@ -188,8 +187,7 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
             const float* cell = cell_at(row + p, col + q);
             for (std::size_t v = 0; v < cell_values; ++v) block_sums[v] += cell[v];
           }
-        for (double& v : block_sums) v *= unscale;  // back to grey levels as given (RawCorrelation)
-        const RawCorrelation raw{block_sums.data(), window, c0, c1};
+        const RawCorrelation raw{block_sums.data(), window, c0, c1, grey.scale};
         matcher.match(ref, cur, g.x0 + col * step, g.y0 + row * step, 0, 0, s.search, out.u + 2 * i,
                       out.score + i, out.status + i, &raw);
       }  // implicit barrier before the ring slot of this row is overwritten

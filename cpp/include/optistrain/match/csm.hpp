@@ -26,13 +26,13 @@ struct Window {
 
 // Correlation sums computed elsewhere for one block (e.g. from cells shared by overlapping
 // blocks): values[(dy - window.dy_min) * window.width() + dx - window.dx_min] =
-// sum over the block of (a - c0) * (gain * b + offset - c1), for the candidates of `window`
-// (grey levels as given; c0 and c1 are any levels near each image's, which keep the float sums
-// accurate; non-finite sums make their candidates score 0).
+// sum over the block of (a - c0) s * (gain * b + offset - c1) s, for the candidates of `window`
+// (c0 and c1: any levels near each image's, which keep the float sums accurate; s: the power of
+// two the grey levels were scaled by; non-finite sums make their candidates score 0).
 struct RawCorrelation {
   const double* values = nullptr;
   Window window;
-  double c0 = 0.0, c1 = 0.0;
+  double c0 = 0.0, c1 = 0.0, scale = 1.0;
 };
 
 // The CSM of one reference block against each candidate of a window, with the per-thread
@@ -84,7 +84,7 @@ class CsmSurface {
   double scale_ = 1.0;              // power of two applied to the grey levels (see above)
   double tmpl_sum_ = 0.0;           // sum of the float template (0 but for its rounding)
   std::vector<float> tmpl_, area_, corr_;
-  std::vector<double> row_s_, row_q_, hs_, hq_, box_s_, box_q_, raw_, values_;
+  std::vector<double> col_, box_scratch_, box_s_, box_q_, raw_, values_;
 };
 
 }  // namespace optistrain::match
