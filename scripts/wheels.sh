@@ -115,7 +115,7 @@ for v in $pythons; do
     "$venv/bin/python" -m pip install -q "$repaired[test]" > "$log" 2>&1 || { tail -30 "$log"; exit 1; }
     cpu_now c1; install_s="$(( venv_s + $(secs "$t" "$(now)") ))/$(( venv_c + c1 - c ))"
     run=$work/run-$tag
-    mkdir -p "$run" && cp -r tests pyproject.toml "$run"/
+    mkdir -p "$run" && cp -r tests pyproject.toml README.md "$run"/
     origin=$(cd "$run" && "$venv/bin/python" -c "import optistrain; print(optistrain.__file__)")
     echo "import optistrain -> $origin"
     [[ "$origin" == "$venv"/lib/*/site-packages/optistrain/__init__.py ]] || { echo "FAIL: not the installed wheel"; exit 1; }
