@@ -22,7 +22,10 @@ from optistrain import Calibration, FrameError, Settings, synthetic
 from optistrain.app.cli import main
 from optistrain.app.run import run
 from optistrain.app.run_config import read_config
-from optistrain.analysis.distributed import frame_cache
+from optistrain.analysis.distributed import frame_cache, pair_refine
+from optistrain.analysis.distributed.pair_refine import refine_in_tiles
+from optistrain.analysis.grid import block_grid
+from optistrain.analysis.refinement import refine_settings
 from optistrain.native import core, struct_fields, struct_from_fields
 
 from conftest import rms
@@ -176,6 +179,34 @@ def test_match_on_cluster_is_bitwise_local(client):
     centres = np.tile([3.0, -2.0], (len(local.points), 1))
     local = optistrain.match(ref, cur, search_centres=centres, search=5)
     same_field(local, optistrain.match(ref, cur, search_centres=centres, search=5, client=client, tiles=6))
+
+
+@pytest.mark.parametrize("margin", [None, 0])
+def test_icgn_of_a_pair_in_tiles_is_bitwise_local(client, monkeypatch, margin):
+    """IC-GN in tiles on crops of the B-spline coefficients: equal to the whole images' refinement,
+    including the points whose subsets or iterations leave their crop and are refined again on the
+    client (with no margin around the subsets, every point on a tile's edge)."""
+    if margin is not None:
+        monkeypatch.setattr(pair_refine, "_margin", lambda settings: margin)
+    field = synthetic.uniaxial(0.02, 0.3, center=(200, 160), translation=(3.3, -2.1))
+    ref, cur = (a.astype(np.float32) for a in synthetic.pair((320, 400), field=field, noise=1.0, seed=4))
+    centres, grid_shape = block_grid(ref.shape, 24, 12)
+    seeds = np.zeros((len(centres), 12))
+    seeds[:, :2] = np.rint(synthetic.truth(field, centres))  # integer seeds, as the CSM search gives
+    active = np.ones(len(centres), np.uint8)
+    active[::7] = 0
+    for shape in ("affine", "quadratic"):
+        s = refine_settings(24, shape=shape, threads=1)
+        spline = core.BSplineImage(cur, 1)
+        local = core.refine_points(ref, spline, centres, seeds, active, s)
+        for tiles in (1, 9):
+            tiled = refine_in_tiles(client, ref, spline, centres, seeds, active, s, grid_shape=grid_shape, tiles=tiles)
+            for a, b in zip(local, tiled):
+                assert np.array_equal(a, b)
+        assert (local[3][active == 1] == int(core.RefineOutcome.converged)).mean() > 0.9
+    with pytest.raises(ValueError, match="whole current image"):
+        crop = core.BSplineImage.from_coefficients(np.ascontiguousarray(spline.coefficients[:100, :100]), 1.0)
+        refine_in_tiles(client, ref, crop, centres, seeds, active, s, grid_shape=grid_shape)
 
 
 # -- many runs: one task each ---------------------------------------------------------------------

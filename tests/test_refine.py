@@ -152,6 +152,51 @@ def test_bspline_interpolates_the_samples_and_their_slope():
     assert (v, gx, gy) == pytest.approx((2 * 20.3 - 0.5 * 11.7 + 7, 2.0, -0.5), abs=1e-3)
 
 
+@pytest.mark.parametrize("shape", ["affine", "quadratic"])
+def test_refinement_on_crops_equals_the_whole_images(shape):
+    """A rectangle of the coefficients (what one cluster task gets) samples the whole image's values:
+    every point it can refine gets the whole images' result bit for bit, the others end outside."""
+    field = synthetic.uniaxial(0.01, 0.3, center=(200, 160), translation=(3.3, -2.1))
+    ref, cur = (a.astype(np.float32) for a in synthetic.pair((320, 400), field=field, noise=1.0, seed=2))
+    whole_spline = _core.BSplineImage(cur, 1)
+    ys, xs = np.mgrid[20:300:9, 20:380:9]
+    centres = np.c_[xs.ravel(), ys.ravel()].astype(float) + 0.5
+    seeds = np.zeros((len(centres), 12))
+    seeds[:, :2] = synthetic.truth(field, centres) + 0.3
+    s = refine_settings(21, shape=shape, threads=1)
+    whole = _core.refine_points(ref, whole_spline, centres, seeds, None, s)
+    x0, y0, x1, y1 = 90, 70, 260, 230
+    spline = _core.BSplineImage.from_coefficients(np.ascontiguousarray(whole_spline.coefficients[y0:y1, x0:x1]),
+                                                 whole_spline.scale, (x0, y0))
+    assert (spline.origin, spline.width, spline.height) == ((x0, y0), x1 - x0, y1 - y0)
+    assert spline.value_gradient(150.25, 100.75) == whole_spline.value_gradient(150.25, 100.75)
+    part = _core.refine_points(np.ascontiguousarray(ref[y0:y1, x0:x1]), spline, centres, seeds, None, s)
+    outside = part[3] == int(_core.RefineOutcome.outside)
+    # subsets of 21 px (+2 px of gradient stencil) whose centre is well inside the rectangle are refined
+    inner = ((centres[:, 0] > x0 + 16) & (centres[:, 0] < x1 - 16) & (centres[:, 1] > y0 + 16)
+             & (centres[:, 1] < y1 - 16))
+    assert inner.sum() > 100 and not outside[inner].any()
+    assert outside[(centres[:, 0] < x0) | (centres[:, 1] > y1)].all()
+    for a, b in zip(whole, part):
+        assert np.array_equal(a[~outside], b[~outside])
+    assert (whole[3][~outside] == int(_core.RefineOutcome.converged)).all()
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(coefficients=np.zeros((3, 8), np.float32)), "at least 4 x 4"),
+    (dict(scale=0.3), "positive power of two"),
+    (dict(scale=float("nan")), "positive power of two"),
+    (dict(origin=(-1, 0)), "origin must be >= 0"),
+])
+def test_bspline_from_coefficients_refuses_bad_input(kwargs, message):
+    args = dict(coefficients=np.zeros((8, 8), np.float32), scale=1.0, origin=(0, 0), **{})
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=message):
+        _core.BSplineImage.from_coefficients(args["coefficients"], args["scale"], args["origin"])
+    with pytest.raises(TypeError):
+        _core.BSplineImage.from_coefficients(np.zeros((8, 8)), 1.0)  # float64: no silent copy
+
+
 def test_prefilter_on_noisy_low_contrast_images():
     """A dark, low-contrast pair (40 GL speckle contrast, noise 4 GL in both images, like DIC
     Challenge Sample 2): raw IC-GN needs ~20 iterations and scatters more than the CSM seed, because

@@ -1,5 +1,6 @@
 // Bindings of IC-GN refinement: the B-spline image (prepared once per image) and the per-point solve.
 #include "common.hpp"
+#include <pybind11/stl.h>  // std::pair origin
 #include "optistrain/refine/bspline.hpp"
 #include "optistrain/refine/icgn.hpp"
 
@@ -16,6 +17,20 @@ refine::BSplineImage make_bspline(const carray<float>& img, int threads) {
     b.prepare(v, threads);
   }
   return b;
+}
+
+refine::BSplineImage bspline_from_coefficients(const carray<float>& coefficients, double scale,
+                                               std::pair<int, int> origin) {
+  const ImageView v = view_of(coefficients, "coefficients");
+  return refine::BSplineImage::from_coefficients(v.data, v.width, v.height, scale, origin.first, origin.second);
+}
+
+// A read-only view of the coefficients that keeps the B-spline image alive (no copy).
+py::array coefficients_of(const py::object& self) {
+  const auto& b = self.cast<const refine::BSplineImage&>();
+  py::array a(py::dtype::of<float>(), {py::ssize_t(b.height()), py::ssize_t(b.width())}, b.coefficients(), self);
+  py::detail::array_proxy(a.ptr())->flags &= ~py::detail::npy_api::NPY_ARRAY_WRITEABLE_;
+  return a;
 }
 
 py::tuple refine_points(const carray<float>& ref, const refine::BSplineImage& cur, const carray<double>& centres,
@@ -70,13 +85,23 @@ void register_refine(py::module_& m) {
   py::class_<refine::BSplineImage>(m, "BSplineImage",
                                    "Cubic B-spline coefficients of an image (float32), computed once.")
       .def(py::init(&make_bspline), py::arg("image").noconvert(), py::arg("threads") = 0)
+      .def_static("from_coefficients", &bspline_from_coefficients, py::arg("coefficients").noconvert(),
+                  py::arg("scale"), py::arg("origin") = std::pair<int, int>(0, 0),
+                  "The (h, w) float32 `coefficients` of the rectangle of a whole image whose top-left node is "
+                  "`origin` (x, y), as `coefficients` and `scale` give them (e.g. a crop of another "
+                  "BSplineImage's, with its origin added): values inside are the whole image's, bit for bit.")
       .def_property_readonly("width", &refine::BSplineImage::width)
       .def_property_readonly("height", &refine::BSplineImage::height)
+      .def_property_readonly("origin", [](const refine::BSplineImage& b) { return py::make_tuple(b.origin_x(), b.origin_y()); },
+                             "Image position (x, y) of the top-left coefficient (0, 0 for a whole image).")
+      .def_property_readonly("scale", &refine::BSplineImage::scale,
+                             "The power of two the coefficients carry (see from_coefficients).")
+      .def_property_readonly("coefficients", &coefficients_of, "Read-only (height, width) float32 view of the coefficients.")
       .def("inside", &refine::BSplineImage::inside, py::arg("x"), py::arg("y"))
       .def(
           "value_gradient",
           [](const refine::BSplineImage& b, double x, double y) {
-            require(b.inside(x, y), "(x, y) must satisfy 1 <= x < width - 2 and 1 <= y < height - 2");
+            require(b.inside(x, y), "(x, y) must satisfy 1 <= x - origin[0] < width - 2 and 1 <= y - origin[1] < height - 2");
             double v, gx, gy;
             b.value_gradient(x, y, &v, &gx, &gy);
             return py::make_tuple(v, gx, gy);

@@ -415,6 +415,11 @@ class BSplineImage:
     """
     Cubic B-spline coefficients of an image (float32), computed once.
     """
+    @staticmethod
+    def from_coefficients(coefficients: numpy.typing.NDArray[numpy.float32], scale: typing.SupportsFloat | typing.SupportsIndex, origin: tuple[typing.SupportsInt | typing.SupportsIndex, typing.SupportsInt | typing.SupportsIndex] = (0, 0)) -> BSplineImage:
+        """
+        The (h, w) float32 `coefficients` of the rectangle of a whole image whose top-left node is `origin` (x, y), as `coefficients` and `scale` give them (e.g. a crop of another BSplineImage's, with its origin added): values inside are the whole image's, bit for bit.
+        """
     def __init__(self, image: numpy.typing.NDArray[numpy.float32], threads: typing.SupportsInt | typing.SupportsIndex = 0) -> None:
         ...
     def inside(self, x: typing.SupportsFloat | typing.SupportsIndex, y: typing.SupportsFloat | typing.SupportsIndex) -> bool:
@@ -424,8 +429,23 @@ class BSplineImage:
         Interpolated value and gradient (d/dx, d/dy) at (x, y).
         """
     @property
+    def coefficients(self) -> numpy.ndarray:
+        """
+        Read-only (height, width) float32 view of the coefficients.
+        """
+    @property
     def height(self) -> int:
         ...
+    @property
+    def origin(self) -> tuple[int, int]:
+        """
+        Image position (x, y) of the top-left coefficient (0, 0 for a whole image).
+        """
+    @property
+    def scale(self) -> float:
+        """
+        The power of two the coefficients carry (see from_coefficients).
+        """
     @property
     def width(self) -> int:
         ...

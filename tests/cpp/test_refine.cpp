@@ -201,3 +201,60 @@ TEST(Icgn, ExtremeCentresAndSettings) {
 }
 
 }  // namespace
+
+namespace {
+
+// Refinement of a crop: a rectangle of the coefficients and of ref, sampled at image positions.
+TEST(Refine, CropGivesTheWholeImagesResultsOrOutside) {
+  const int w = kSide, h = kSide, x0 = 37, y0 = 41, cw = 70, ch = 64;
+  const auto ref = pattern(w, h, 0, 0), cur = pattern(w, h, 0.37, -0.21);
+  refine::BSplineImage whole;
+  whole.prepare(ImageView(cur.data(), w, h), 1);
+  std::vector<float> coeff(static_cast<std::size_t>(cw) * ch), ref_crop(coeff.size());
+  for (int y = 0; y < ch; ++y)
+    for (int x = 0; x < cw; ++x) {
+      coeff[y * cw + x] = whole.coefficients()[(y0 + y) * w + x0 + x];
+      ref_crop[y * cw + x] = ref[(y0 + y) * w + x0 + x];
+    }
+  const auto crop = refine::BSplineImage::from_coefficients(coeff.data(), cw, ch, whole.scale(), x0, y0);
+  EXPECT_EQ(crop.value(60.3, 70.8), whole.value(60.3, 70.8));
+  EXPECT_TRUE(crop.inside(x0 + 1.0, y0 + 1.0));
+  EXPECT_FALSE(crop.inside(x0 + 0.99, y0 + 1.0));
+  EXPECT_FALSE(crop.inside(x0 + cw - 2.0, y0 + 5.0));
+  // Points inside the crop, across its edges and outside it (the last ones' quadratic passes would
+  // read beyond the crop if a position outside were not replaced by a safe one: ASan checks).
+  std::vector<double> centres;
+  for (double y = 45.5; y < 120; y += 9)
+    for (double x = 40.5; x < 120; x += 9) centres.push_back(x), centres.push_back(y);
+  const std::size_t n = centres.size() / 2;
+  std::vector<double> seeds(n * refine::kParams, 0.0);
+  for (std::size_t i = 0; i < n; ++i) seeds[i * refine::kParams] = 0.4, seeds[i * refine::kParams + 1] = -0.3;
+  for (const auto shape : {refine::Shape::affine, refine::Shape::quadratic}) {
+    refine::Settings s;
+    s.block = 15, s.shape = shape, s.threads = 1;
+    auto run = [&](const ImageView& r, const refine::BSplineImage& b) {
+      RefineRun out{std::vector<double>(n * refine::kParams), std::vector<std::int32_t>(n), std::vector<double>(n),
+                    std::vector<std::uint8_t>(n)};
+      refine::refine_points(r, b, centres.data(), seeds.data(), nullptr, n, s,
+                            refine::Results{out.params.data(), out.iterations.data(), out.zncc.data(), out.outcome.data()});
+      return out;
+    };
+    const RefineRun a = run(ImageView(ref.data(), w, h), whole), b = run(ImageView(ref_crop.data(), cw, ch), crop);
+    int same = 0;
+    for (std::size_t i = 0; i < n; ++i) {
+      if (b.outcome[i] == static_cast<std::uint8_t>(refine::Outcome::outside)) continue;
+      ++same;
+      EXPECT_EQ(a.outcome[i], b.outcome[i]);
+      EXPECT_EQ(a.iterations[i], b.iterations[i]);
+      EXPECT_EQ(a.zncc[i], b.zncc[i]);
+      for (int k = 0; k < refine::kParams; ++k) EXPECT_EQ(a.params[i * refine::kParams + k], b.params[i * refine::kParams + k]);
+    }
+    EXPECT_GE(same, 10);
+    EXPECT_LT(same, static_cast<int>(n) - 20);
+  }
+  EXPECT_THROW(refine::BSplineImage::from_coefficients(coeff.data(), cw, ch, 3.0, 0, 0), std::invalid_argument);
+  EXPECT_THROW(refine::BSplineImage::from_coefficients(coeff.data(), 3, ch, 1.0, 0, 0), std::invalid_argument);
+  EXPECT_THROW(refine::BSplineImage::from_coefficients(coeff.data(), cw, ch, 1.0, -1, 0), std::invalid_argument);
+}
+
+}  // namespace

@@ -9,6 +9,8 @@
 #include <cstddef>
 #include <cstdint>
 #include <limits>
+#include <stdexcept>
+#include <string>
 
 #include "threads.hpp"
 
@@ -49,7 +51,25 @@ void prefilter_line(double* c, int n) {
 
 }  // namespace
 
+BSplineImage BSplineImage::from_coefficients(const float* coefficients, int width, int height, double scale,
+                                             int origin_x, int origin_y) {
+  if (width < 4 || height < 4)
+    throw std::invalid_argument("B-spline coefficients must be at least 4 x 4, got " + std::to_string(width) + " x " +
+                                std::to_string(height));
+  int exponent = 0;
+  if (!(scale > 0.0) || !std::isfinite(scale) || std::frexp(scale, &exponent) != 0.5)
+    throw std::invalid_argument("B-spline scale must be a positive power of two, got " + std::to_string(scale));
+  if (origin_x < 0 || origin_y < 0)
+    throw std::invalid_argument("B-spline origin must be >= 0, got (" + std::to_string(origin_x) + ", " +
+                                std::to_string(origin_y) + ")");
+  BSplineImage b;
+  b.width_ = width, b.height_ = height, b.origin_x_ = origin_x, b.origin_y_ = origin_y, b.scale_ = scale;
+  b.c_.assign(coefficients, coefficients + static_cast<std::size_t>(width) * height);
+  return b;
+}
+
 void BSplineImage::prepare(const ImageView& image, int threads) {
+  origin_x_ = origin_y_ = 0;
   width_ = image.width;
   height_ = image.height;
   c_.assign(static_cast<std::size_t>(width_) * height_, 0.0f);
@@ -125,7 +145,7 @@ double BSplineImage::value(double x, double y) const {
   double wx[4], wy[4];
   bspline_weights(x - fx, wx);
   bspline_weights(y - fy, wy);
-  const float* p = c_.data() + (static_cast<std::ptrdiff_t>(fy) - 1) * width_ + static_cast<std::ptrdiff_t>(fx) - 1;
+  const float* p = c_.data() + offset(static_cast<std::ptrdiff_t>(fx) - 1, static_cast<std::ptrdiff_t>(fy) - 1);
   return bspline_kernel(p, width_, wx, wy) / scale_;
 }
 
@@ -136,7 +156,7 @@ void BSplineImage::value_gradient(double x, double y, double* v, double* gx, dou
   bspline_weights(y - fy, wy);
   bspline_derivative_weights(x - fx, dx);
   bspline_derivative_weights(y - fy, dy);
-  const float* p = c_.data() + (static_cast<std::ptrdiff_t>(fy) - 1) * width_ + static_cast<std::ptrdiff_t>(fx) - 1;
+  const float* p = c_.data() + offset(static_cast<std::ptrdiff_t>(fx) - 1, static_cast<std::ptrdiff_t>(fy) - 1);
   double sv = 0.0, sx = 0.0, sy = 0.0;
   for (int i = 0; i < 4; ++i, p += width_) {
     const double r = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];

@@ -77,7 +77,8 @@ struct Scratch {
   explicit Scratch(std::size_t n) : ft(n), J(n * P) {}
 };
 
-// Subset geometry: N x N pixels with top-left (x0, y0); local coordinates dx = x0 + j - cx.
+// Subset geometry: N x N pixels with top-left (x0, y0) in ref's pixels; local coordinates
+// dx = dx0 + j, dx0 = (the top-left's image column) - cx; the centre (cx, cy) in image coordinates.
 struct Subset {
   int N, x0, y0;
   double cx, cy, dx0, dy0;
@@ -167,13 +168,13 @@ inline __attribute__((always_inline)) bool sample_impl(const BSplineImage& cur, 
         yw += w.b[3] * xx + w.b[4] * xy + w.b[5] * yy;
         const bool in = cur.inside(xw, yw);
         outside |= !in;
-        xw = in ? xw : 1.0, yw = in ? yw : 1.0;  // a safe read; the pass is discarded anyway
+        xw = in ? xw : cur.origin_x() + 1.0, yw = in ? yw : cur.origin_y() + 1.0;  // a safe read; the pass is discarded anyway
       }
       const int ix = static_cast<int>(xw), iy = static_cast<int>(yw);  // floor: both are >= 1 here
       double wx[4], wy[4];
       bspline_weights(xw - ix, wx);
       bspline_weights(yw - iy, wy);
-      const double g = bspline_kernel(c + (iy - 1) * cw + (ix - 1), cw, wx, wy);
+      const double g = bspline_kernel(c + cur.offset(ix - 1, iy - 1), cw, wx, wy);
       sg += g;
       sgg += g * g;
       sfg += ft[kk] * g;
@@ -283,7 +284,7 @@ inline __attribute__((always_inline)) bool sample_affine_impl(const BSplineImage
       float wx[4], wy[4];
       bspline_weights(static_cast<float>(xw - ix), wx);
       bspline_weights(static_cast<float>(yw - iy), wy);
-      const double g = bspline_kernel(c + (iy - 1) * cw + (ix - 1), cw, wx, wy);
+      const double g = bspline_kernel(c + cur.offset(ix - 1, iy - 1), cw, wx, wy);
       rg += g, rgg += g * g, rfg += ft[k0 + j] * g;
       const double gxg = gxs[k0 + j] * g, gyg = gys[k0 + j] * g;
       x0 += gxg, x1 += gxg * dx, y0 += gyg, y1 += gyg * dx;
@@ -333,6 +334,9 @@ Outcome refine_one(const ImageView& ref, const BSplineImage& cur, double cx, dou
   q.x0 = static_cast<int>(std::floor(cx - 0.5 * (N - 1) + 0.5));
   q.y0 = static_cast<int>(std::floor(cy - 0.5 * (N - 1) + 0.5));
   q.dx0 = q.x0 - cx, q.dy0 = q.y0 - cy;
+  // ref holds the same rectangle of the reference image as cur's coefficients (the whole image,
+  // or a crop of it starting at cur's origin): from here on x0, y0 index ref's pixels.
+  q.x0 -= cur.origin_x(), q.y0 -= cur.origin_y();
   if (q.x0 < 2 || q.y0 < 2 || static_cast<std::int64_t>(q.x0) + N + 2 > ref.width ||
       static_cast<std::int64_t>(q.y0) + N + 2 > ref.height)
     return Outcome::outside;

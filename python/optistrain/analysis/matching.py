@@ -4,6 +4,8 @@ the settings against the images, calls the core and assembles the :class:`~optis
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from ..data.field import Field
@@ -11,6 +13,7 @@ from ..native import core, match_struct, propagation_struct
 from ..settings import SEARCH_PAIR, Settings, with_overrides
 from ..settings.docs import options_section
 from .distributed.pair import match_in_tiles
+from .distributed.pair_refine import refine_in_tiles
 from .distributed.tiles import check_tiles
 from .filters import replace_outliers_arrays, smooth_arrays
 from .grid import block_grid, default_block, inside_roi
@@ -97,13 +100,14 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
         displacements stay in pixels of the undistorted image; ``calibration.to_mm(field)`` maps
         them onto the specimen plane. Its description is stored in ``settings["calibration"]``.
     client : distributed.Client, optional
-        Run the CSM full search on this Dask cluster, in `tiles` rectangles of the point grid,
-        each task given crops of the images covering its blocks and search windows (for pairs
-        of 100 Mpx and more; :mod:`optistrain.analysis.distributed.pair`). The result is the
-        same as without it, bit for bit. The rest runs here: prefilter, undistortion,
-        brightness map, IC-GN (``refine="icgn"`` samples the current image at absolute
-        positions, so it is not split into crops), outliers, smoothing. Not with
-        ``strategy="propagate"``, whose waves of matches cross any tiling (ValueError).
+        Run the CSM full search and the IC-GN refinement on this Dask cluster, in `tiles`
+        rectangles of the point grid, each task given crops of the images covering its blocks
+        and search windows (for pairs of 100 Mpx and more;
+        :mod:`optistrain.analysis.distributed.pair`, :mod:`~optistrain.analysis.distributed.pair_refine`:
+        IC-GN gets crops of the current image's B-spline coefficients, prepared here once). The
+        result is the same as without it, bit for bit. The rest runs here: prefilter,
+        undistortion, brightness map, outliers, smoothing. Not with ``strategy="propagate"``,
+        whose waves of matches cross any tiling (ValueError).
     tiles : int, optional
         Tiles with `client` (default: 4 per worker thread).
     **options
@@ -191,7 +195,9 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
     if refining:
         rs = refine_struct_for(s.refine, block, threads)
         rs.min_std = min_std
-        grad, iterations, zncc, _ = refine_icgn(ref, cur, centres, u, status, rs)
+        in_tiles = None if client is None else functools.partial(refine_in_tiles, client, grid_shape=grid_shape,
+                                                                 tiles=tiles)
+        grad, iterations, zncc, _ = refine_icgn(ref, cur, centres, u, status, rs, refine_points=in_tiles)
         extra = dict(gradient=grad, iterations=iterations, zncc=zncc)
         if m.prefilter == 0:
             warn_if_refinement_struggles(iterations, status)

@@ -36,7 +36,7 @@ def refine_struct_for(r: RefineSettings, block: int, threads: int | None) -> cor
 
 
 def refine_icgn(ref: np.ndarray, cur, centres: np.ndarray, u: np.ndarray, status: np.ndarray,
-                settings: core.RefineSettings, gradient: np.ndarray | None = None):
+                settings: core.RefineSettings, gradient: np.ndarray | None = None, refine_points=None):
     """IC-GN refinement of CSM matches, in place on `u` and `status`.
 
     Parameters
@@ -56,6 +56,9 @@ def refine_icgn(ref: np.ndarray, cur, centres: np.ndarray, u: np.ndarray, status
         From :func:`refine_settings`.
     gradient : (n, 2, 2) float64, optional
         Seed displacement gradients (e.g. the previous frame's); default zero.
+    refine_points : callable, optional
+        What computes the refinement, with the arguments and results of ``core.refine_points``
+        (the default), e.g. the cluster's :func:`~optistrain.analysis.distributed.pair_refine.refine_in_tiles`.
 
     Returns
     -------
@@ -73,8 +76,8 @@ def refine_icgn(ref: np.ndarray, cur, centres: np.ndarray, u: np.ndarray, status
     if gradient is not None:
         seeds[:, 2:6] = np.asarray(gradient, dtype=np.float64).reshape(-1, 4)
     active = np.isin(status, REFINABLE).astype(np.uint8)
-    params, iterations, zncc, outcome = core.refine_points(ref, spline, np.ascontiguousarray(centres, np.float64),
-                                                           seeds, active, settings)
+    params, iterations, zncc, outcome = (refine_points or core.refine_points)(
+        ref, spline, np.ascontiguousarray(centres, np.float64), seeds, active, settings)
     done = outcome == int(core.RefineOutcome.converged)
     u[done] = params[done, :2]
     status[done] = int(core.Status.ok)

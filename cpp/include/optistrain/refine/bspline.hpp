@@ -53,6 +53,11 @@ inline void bspline_derivative_weights(double t, double d[4]) {
 // Grey levels more than 1000 times the image's 0.1-99.9 % range beyond it (hot pixels; none in an
 // ordinary image) are clamped to that bound first: the interpolant is not local, and one value of
 // 1e30 would otherwise ring through every subset within ~50 px.
+//
+// A BSplineImage may also hold a rectangle of another one's coefficients (crop()), e.g. the part of
+// a huge image that one cluster task needs: positions stay those of the whole image, the
+// rectangle's top-left coefficient being node (origin_x(), origin_y()), and every value sampled
+// inside the rectangle is the whole image's, bit for bit (the same coefficients, weights and sums).
 class BSplineImage {
  public:
   BSplineImage() = default;
@@ -60,14 +65,29 @@ class BSplineImage {
   // OpenMP default.
   void prepare(const ImageView& image, int threads = 0);
 
-  int width() const { return width_; }
+  // The coefficients `coefficients` (height x width floats, row-major, those of an image times
+  // `scale`) of the rectangle whose top-left node is (origin_x, origin_y) of a whole image.
+  // Throws std::invalid_argument unless width, height >= 4, scale is a positive power of two and
+  // the origin is >= 0.
+  static BSplineImage from_coefficients(const float* coefficients, int width, int height, double scale,
+                                        int origin_x, int origin_y);
+
+  int width() const { return width_; }    // of the coefficients held
   int height() const { return height_; }
-  const float* coefficients() const { return c_.data(); }
+  int origin_x() const { return origin_x_; }
+  int origin_y() const { return origin_y_; }
+  const float* coefficients() const { return c_.data(); }  // node (origin_x + j, origin_y + i) at i * width + j
   double scale() const { return scale_; }
 
-  // True when the 4x4 kernel at (x, y) lies inside the image: 1 <= x < width - 2, same for y.
+  // True when the 4x4 kernel at (x, y) lies inside the coefficients held:
+  // origin_x + 1 <= x < origin_x + width - 2, same for y.
   bool inside(double x, double y) const {
-    return x >= 1.0 && y >= 1.0 && x < width_ - 2.0 && y < height_ - 2.0;
+    return x >= origin_x_ + 1.0 && y >= origin_y_ + 1.0 && x < origin_x_ + (width_ - 2.0) &&
+           y < origin_y_ + (height_ - 2.0);
+  }
+  // Offset in coefficients() of node (ix, iy) (whole-image indices).
+  std::ptrdiff_t offset(std::ptrdiff_t ix, std::ptrdiff_t iy) const {
+    return (iy - origin_y_) * width_ + (ix - origin_x_);
   }
   // Interpolated value at (x, y); requires inside(x, y).
   double value(double x, double y) const;
@@ -75,7 +95,7 @@ class BSplineImage {
   void value_gradient(double x, double y, double* v, double* gx, double* gy) const;
 
  private:
-  int width_ = 0, height_ = 0;
+  int width_ = 0, height_ = 0, origin_x_ = 0, origin_y_ = 0;
   double scale_ = 1.0;
   std::vector<float> c_;
 };

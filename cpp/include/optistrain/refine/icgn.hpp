@@ -69,6 +69,10 @@ struct Results {
 // itself, which need not lie on the pixel lattice. `seeds` (n x kParams) are the initial shape
 // parameters (displacement at the centre and its derivatives). `active` (n bytes, may be null =
 // all) selects the points to refine. Reference gradients: Barron's 4-point central differences.
+// `cur` may hold a rectangle of the current image's coefficients (BSplineImage::from_coefficients),
+// `ref` then being the same rectangle of the reference image; centres stay image coordinates. A
+// point whose subset or warped samples reach beyond the rectangle is `outside`; every other one
+// gets the result of the whole images, bit for bit.
 void refine_points(const ImageView& ref, const BSplineImage& cur, const double* centres, const double* seeds,
                    const std::uint8_t* active, std::size_t n, const Settings& settings, Results out);
 

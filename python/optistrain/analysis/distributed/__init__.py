@@ -18,9 +18,11 @@ What runs where
     workers compute them.
 ``match(ref, cur, client=...)``
     The CSM full search in tiles of the point grid; each task gets crops of the images covering
-    its blocks and search windows (:mod:`.pair`). The rest of ``match`` runs on the client:
-    prefilter, undistortion, brightness map, IC-GN (it samples the current image at absolute
-    positions, so a crop would not interpolate bit for bit), outliers and smoothing.
+    its blocks and search windows (:mod:`.pair`). IC-GN likewise (:mod:`.pair_refine`): the client
+    prepares the current image's B-spline coefficients once and each task gets crops of them and
+    of the reference image, sampled at whole-image positions (points whose iterations leave their
+    crop are refined again on the client). The rest of ``match`` runs on the client: prefilter,
+    undistortion, brightness map, outliers and smoothing.
 ``run_many(configs, client)`` (:mod:`optistrain.app.run_many`)
     One task per run configuration.
 
