@@ -157,6 +157,26 @@ def test_tiles_and_strategy_are_checked(client, frames):
         optistrain.match(frames[0], frames[1], client=client, strategy="propagate")
 
 
+def test_track_of_masked_frames_on_cluster_is_bitwise_local(client):
+    """Masked arrays (a marker moving down the specimen): the masks stay on the client and reach the
+    workers with their frames; the base's masked blocks, the frames' masked search regions and the
+    brightness map over unmasked pixels give the local results, with IC-GN too."""
+    shape = (192, 192)
+    fields = [synthetic.uniaxial(0.001 * k, 0.3, center=(96, 96), translation=(0.4 * k, -0.2 * k)) for k in range(6)]
+    masked = []
+    for k, frame in enumerate(synthetic.sequence(shape, fields, noise=1.0, seed=4)):
+        mask = np.zeros(shape, bool)
+        mask[60 + 3 * k:90 + 3 * k, 50:80] = True
+        data = frame.copy()
+        data[mask] = 255
+        masked.append(np.ma.masked_array(data, mask))
+    for extra in (dict(), dict(refine="icgn", update=3)):
+        opts = dict(block=16, step=8, search=4, progress=False, **extra)
+        local = optistrain.track(masked, **opts)
+        assert ((local.status == int(core.Status.outside)).sum(axis=1) > 0).all()
+        same_track(local, optistrain.track(masked, client=client, tiles=3, **opts))
+
+
 # -- one large pair: tiles of the point grid, each with crops of the images -----------------------
 
 def test_match_on_cluster_is_bitwise_local(client):

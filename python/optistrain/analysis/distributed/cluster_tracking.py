@@ -102,7 +102,7 @@ class ClusterFrames:
         self.timing = {} if timing is None else timing
         for key in ("cluster_wall", "cluster_compute", "cluster_compute_cpu", "cluster_wait", "cluster_tiles"):
             self.timing.setdefault(key, 0.0)
-        self._roi = None  # (the roi array, its scattered future)
+        self._held: dict = {}  # "roi", "mask": (the array, its scattered future)
 
     # -- frames --------------------------------------------------------------------------------
     def reference(self, index: int) -> RemoteFrame:
@@ -144,13 +144,15 @@ class ClusterFrames:
         n = len(request.centres)
         fields_m = struct_fields(match_settings)
         fields_r = None if refine_settings is None else struct_fields(refine_settings)
-        roi = self._scattered_roi(request.roi) if request.normalize else None
+        roi = self._scattered("roi", request.roi) if request.normalize else None
+        frame_mask = self._scattered("mask", request.frame_mask)
         following = None if frame.index is None else frame.index + 1
         if following is not None and (self.spec.length is None or following >= self.spec.length):
             following = None
         tiles = self.tiles or default_tiles(self.client, n)
         futures = [self.client.submit(measure_tile, self.spec, base.handle, frame.handle, _part(request, part),
-                                      fields_m, fields_r, roi, self.shape, following, pure=False, retries=RETRIES)
+                                      fields_m, fields_r, roi, frame_mask, self.shape, following, pure=False,
+                                      retries=RETRIES)
                    for part in point_tiles(n, tiles)]
         parts = self.client.gather(futures)
         for _, stats in parts:
@@ -161,12 +163,15 @@ class ClusterFrames:
         self.timing["cluster_wall"] += time.perf_counter() - clock
         return _joined([result for result, _ in parts])
 
-    def _scattered_roi(self, roi):
-        if roi is None:
+    def _scattered(self, what: str, array):
+        """`array` (a frame-sized roi or mask, or None) scattered to every worker, once for as long
+        as the same array is asked for (the roi of a run; a frame's mask while it is matched)."""
+        if array is None:
             return None
-        if self._roi is None or self._roi[0] is not roi:
-            self._roi = (roi, self.client.scatter(roi, broadcast=True, hash=False))
-        return self._roi[1]
+        held = self._held.get(what)
+        if held is None or held[0] is not array:
+            held = self._held[what] = (array, self.client.scatter(array, broadcast=True, hash=False))
+        return held[1]
 
     def close(self) -> None:
         """Free what the workers hold of this run (frames, coefficients, brightness maps)."""
@@ -174,14 +179,14 @@ class ClusterFrames:
             self.client.run(drop_frames, self.spec.token)
         except (OSError, TimeoutError):  # a cluster going away frees them anyway
             pass
-        self._roi = None
+        self._held = {}
 
 
 def _part(request: PointRequest, part: slice) -> PointRequest:
-    """The tile `part` of a request (the roi travels separately, scattered once)."""
+    """The tile `part` of a request (the roi and the frame's mask travel separately, scattered once)."""
     cut = lambda a: None if a is None else a[part]  # noqa: E731
     return PointRequest(request.centres[part], cut(request.search_centres), cut(request.active),
-                        cut(request.seed_gradient), normalize=request.normalize, roi=None)
+                        cut(request.seed_gradient), block=request.block, normalize=request.normalize, roi=None)
 
 
 def _joined(results: list[PointResult]) -> PointResult:

@@ -20,8 +20,9 @@ __all__ = ["drop_frames", "frame_shape", "frame_texture", "measure_tile"]
 
 
 def measure_tile(spec: FrameSpec, base: tuple, cur: tuple, request: PointRequest, match_fields: dict,
-                 refine_fields: dict | None, roi, shape, prefetch: int | None) -> tuple[PointResult, dict]:
-    """:func:`measure_points` for one tile of a frame's points.
+                 refine_fields: dict | None, roi, frame_mask, shape, prefetch: int | None) -> tuple[PointResult, dict]:
+    """:func:`measure_points` for one tile of a frame's points (`roi`: the brightness map's region,
+    `frame_mask`: the frame's masked pixels, both scattered once by the client; None: none).
 
     Returns the tile's :class:`PointResult` and its timing on the worker, seconds: ``wait`` (the
     frames read and prepared, their B-spline and brightness map; mostly cache hits), ``compute``
@@ -37,6 +38,8 @@ def measure_tile(spec: FrameSpec, base: tuple, cur: tuple, request: PointRequest
     if request.normalize:  # once per worker and frame pair, not per tile
         match_settings.gain, match_settings.offset = frame_cache.brightness(spec, base, cur, base_image, image, roi)
         request = dataclasses.replace(request, normalize=False, roi=None)
+    if frame_mask is not None:
+        request = dataclasses.replace(request, frame_mask=frame_mask)
     ready, cpu = time.perf_counter(), time.thread_time()
     result = measure_points(base_image, image, request, match_settings, refine_settings, spline=spline)
     return result, {"wait": ready - clock, "compute": time.perf_counter() - ready, "compute_cpu": time.thread_time() - cpu}

@@ -141,7 +141,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         every option (each point's matching is independent of the others; what couples them
         stays here). Frames given as a folder, glob or TIFF stack are read by the workers
         themselves (the path must be the same on every machine); other frames are read here and
-        scattered once each.
+        scattered once each (a masked array with its mask).
     tiles : int, optional
         Tiles per frame with `client` (default: 4 per worker thread).
     **options
@@ -219,11 +219,9 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         cluster = ClusterFrames(client, frames, pattern, source, calibration, m.prefilter, tiles=tiles, timing=timing)
         source = cluster.source
 
-        def prepare(frame, what: str):
-            if mask_of(frame) is not None:
-                raise ValueError(f"{what}: masked frames cannot be tracked on a cluster (their masks stay on the "
-                                 "client); track them without client=")
-            return cluster.prepare(frame, what), None
+        def prepare(frame, what: str):  # a frame read here is sent once; its mask stays here
+            mask = mask_of(frame)
+            return cluster.prepare(filled(frame, what), what), prepare_mask(mask, calibration, m.prefilter)
 
     previous = _stored_run(out) if (resume and results.exists(out)) else None
     if previous is not None and len(previous) == 0:
