@@ -22,6 +22,7 @@
 #include <vector>
 
 #include "clones.hpp"
+#include "refine/affine_avx512.hpp"
 #include "threads.hpp"
 
 namespace optistrain::refine {
@@ -199,6 +200,19 @@ struct Moments {  // of one weight w over the subset: sum w, w dx, w dy, w dx^2,
   }
 };
 
+// The lower triangle of H, sum J and sum J f~ from the reference pass's moments (layout of
+// detail::prepare_affine_avx512).
+inline void affine_from_moments(const double* m, double* H, double* sJ, double* sJf) {
+  // phi_i phi_j for phi = (1, dx, dy) as an index into the moments {1, dx, dy, dx^2, dx dy, dy^2}
+  static constexpr int prod[3][3] = {{0, 1, 2}, {1, 3, 4}, {2, 4, 5}};
+  for (int a = 0; a < 6; ++a)
+    for (int b = 0; b <= a; ++b) {
+      const double* w = m + (a < 3 ? 0 : (b < 3 ? 6 : 12));  // a >= b: (gx, gx), (gy, gx) or (gy, gy)
+      H[a * 6 + b] = w[prod[a % 3][b % 3]];
+    }
+  for (int k = 0; k < 6; ++k) sJ[k] = m[18 + k], sJf[k] = m[24 + k];
+}
+
 inline __attribute__((always_inline)) double prepare_affine_impl(const ImageView& ref, const Subset& q, double* ft,
                                                                  double* gxs, double* gys, double* H, double* sJ,
                                                                  double* sJf) {
@@ -206,6 +220,9 @@ inline __attribute__((always_inline)) double prepare_affine_impl(const ImageView
   double sum_f = 0.0;
   for (int i = 0; i < N; ++i) {
     const float* r = ref.row(q.y0 + i) + q.x0;
+    // In SIMD lanes, not one serial chain of N^2 dependent additions (15 % of this function);
+    // the order is fixed by the build, never by the thread count.
+#pragma omp simd reduction(+ : sum_f)
     for (int j = 0; j < N; ++j) sum_f += r[j];
   }
   const double fm = sum_f / n;
@@ -244,14 +261,10 @@ inline __attribute__((always_inline)) double prepare_affine_impl(const ImageView
     gxf[0] += xf0, gxf[1] += xf1, gxf[2] += dy * xf0;
     gyf[0] += yf0, gyf[1] += yf1, gyf[2] += dy * yf0;
   }
-  // phi_i phi_j for phi = (1, dx, dy) as an index into the moments {1, dx, dy, dx^2, dx dy, dy^2}
-  static constexpr int prod[3][3] = {{0, 1, 2}, {1, 3, 4}, {2, 4, 5}};
-  for (int a = 0; a < 6; ++a)
-    for (int b = 0; b <= a; ++b) {
-      const Moments& w = a < 3 ? xx : (b < 3 ? xy : yy);  // a >= b: (gx, gx), (gy, gx) or (gy, gy)
-      H[a * 6 + b] = w.m[prod[a % 3][b % 3]];
-    }
-  for (int m = 0; m < 3; ++m) sJ[m] = gx1[m], sJ[3 + m] = gy1[m], sJf[m] = gxf[m], sJf[3 + m] = gyf[m];
+  double m[30];  // in detail::prepare_affine_avx512's layout
+  for (int k = 0; k < 6; ++k) m[k] = xx.m[k], m[6 + k] = xy.m[k], m[12 + k] = yy.m[k];
+  for (int k = 0; k < 3; ++k) m[18 + k] = gx1[k], m[21 + k] = gy1[k], m[24 + k] = gxf[k], m[27 + k] = gyf[k];
+  affine_from_moments(m, H, sJ, sJf);
   return ff;
 }
 
@@ -298,19 +311,47 @@ inline __attribute__((always_inline)) bool sample_affine_impl(const BSplineImage
 }
 
 // The hot loops, compiled for AVX-512, AVX2 and the baseline and dispatched at run time.
-OPTISTRAIN_CLONES double prepare6(const ImageView& ref, const Subset& q, double* ft, double* J, double* H,
-                                  double* sJ, double* sJf) {
+OPTISTRAIN_CLONES double prepare6_portable(const ImageView& ref, const Subset& q, double* ft, double* J, double* H,
+                                           double* sJ, double* sJf) {
   const std::size_t n = static_cast<std::size_t>(q.N) * q.N;
   return prepare_affine_impl(ref, q, ft, J, J + n, H, sJ, sJf);  // J holds the gx and gy planes
+}
+// The affine reference pass: by detail::prepare_affine_avx512 where the CPU has AVX-512, else by
+// the portable loop (the same sums, in another order).
+double prepare6(const ImageView& ref, const Subset& q, double* ft, double* J, double* H, double* sJ, double* sJf) {
+  if (!detail::have_avx512()) return prepare6_portable(ref, q, ft, J, H, sJ, sJf);
+  const std::size_t n = static_cast<std::size_t>(q.N) * q.N;
+  double m[30];
+  const double ff =
+      detail::prepare_affine_avx512(ref.row(q.y0) + q.x0, ref.stride, q.N, q.dx0, q.dy0, ft, J, J + n, m);
+  affine_from_moments(m, H, sJ, sJf);
+  return ff;
 }
 OPTISTRAIN_CLONES double prepare12(const ImageView& ref, const Subset& q, double* ft, double* J, double* H,
                                    double* sJ, double* sJf) {
   return prepare_impl<12>(ref, q, ft, J, H, sJ, sJf);
 }
-OPTISTRAIN_CLONES bool sample6(const BSplineImage& cur, const Subset& q, const Warp& w, const double* ft,
-                               const double* J, double* sums) {
+OPTISTRAIN_CLONES bool sample6_portable(const BSplineImage& cur, const Subset& q, const Warp& w, const double* ft,
+                                        const double* J, double* sums) {
   const std::size_t n = static_cast<std::size_t>(q.N) * q.N;
   return sample_affine_impl(cur, q, w, ft, J, J + n, sums);
+}
+// The affine sampling pass: by detail::sample_affine_avx512 where the CPU has AVX-512 (about 4x
+// faster: the portable loop is not vectorised), else by the portable loop.
+bool sample6(const BSplineImage& cur, const Subset& q, const Warp& w, const double* ft, const double* J,
+             double* sums) {
+  if (!detail::have_avx512()) return sample6_portable(cur, q, w, ft, J, sums);
+  const double e = q.N - 1;  // the warped subset is a parallelogram, inside iff its corners are
+  for (int corner = 0; corner < 4; ++corner) {
+    const double dx = q.dx0 + (corner & 1) * e, dy = q.dy0 + (corner >> 1) * e;
+    if (!cur.inside(q.cx + w.a[0] + w.a[1] * dx + w.a[2] * dy, q.cy + w.b[0] + w.b[1] * dx + w.b[2] * dy))
+      return false;
+  }
+  const std::size_t n = static_cast<std::size_t>(q.N) * q.N;
+  const detail::AffinePass pass{cur.coefficients(), cur.width(), q.N,  q.dx0,  q.dy0,      q.cx + w.a[0],
+                                q.cy + w.b[0],      w.a[1],      w.a[2], w.b[1], w.b[2], ft, J, J + n};
+  detail::sample_affine_avx512(pass, sums);
+  return true;
 }
 OPTISTRAIN_CLONES bool sample12(const BSplineImage& cur, const Subset& q, const Warp& w, const double* ft,
                                 const double* J, double* sums) {
