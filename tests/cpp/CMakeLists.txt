@@ -11,6 +11,7 @@ set(OPTISTRAIN_CPP_TESTS
   test_match_grid
   test_filters
   test_refine
+  test_affine_avx512
 )
 foreach(name IN LISTS OPTISTRAIN_CPP_TESTS)
   add_executable(${name} ${name}.cpp)
@@ -18,3 +19,5 @@ foreach(name IN LISTS OPTISTRAIN_CPP_TESTS)
   target_compile_options(${name} PRIVATE -Wall -Wextra)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60)
 endforeach()
+# The AVX-512 kernels' test calls the core's internal header (cpp/src/refine/affine_avx512.hpp).
+target_include_directories(test_affine_avx512 PRIVATE ${PROJECT_SOURCE_DIR}/cpp/src)
