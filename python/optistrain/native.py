@@ -11,7 +11,17 @@ The extension's interface is typed in ``_core.pyi`` beside it.
 
 from __future__ import annotations
 
-from . import _core as core
+import os
+
+# Idle OpenMP threads sleep instead of spinning. libgomp's default lets each idle worker spin for
+# up to ~300 000 pause loops after every parallel region: on a loaded machine, or between the
+# ~100 short regions of a propagation, that spinning doubled the process CPU time of
+# match(refine="icgn", strategy="propagate") on 2 threads (0.75 s against 0.49 s, bench/results/refine.md)
+# and was charged to whatever ran next in the process. libgomp reads the variable once, when
+# _core loads it: it takes effect unless the user set it or another module loaded libgomp first.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from . import _core as core  # noqa: E402  (after the OpenMP policy above)
 from .settings import MatchSettings, RefineSettings
 
 __all__ = ["SUBPIXEL", "SHAPES", "MEASURES", "STRUCTS", "core", "match_struct", "propagation_struct", "refine_struct",
