@@ -4,8 +4,8 @@ method, on the project's exact-ground-truth generator (block 32, step 16, noise 
 images, raw pointwise values: outliers=None, smooth=0), and the speed on the 2048 x 2048 pair of
 the matching benchmark side by side with OpenCV Farneback.
 
-Run ``python bench/bench_refine.py`` (``--quick`` skips the 2048 px speed case); results are
-written to bench/results/refine.md by hand from its output.
+Run ``python bench/bench_refine.py`` (``--quick`` skips the 2048 px speed case, ``--speed`` runs only
+it); results are written to bench/results/refine.md by hand from its output.
 """
 
 from __future__ import annotations
@@ -68,6 +68,7 @@ def speed(repeats):
     ref, cur = synthetic.pair((2048, 2048), field=fld, noise=1.0, seed=1)
     r32, c32 = ref.astype(np.float32), cur.astype(np.float32)
     print(f"2048 x 2048, {os.cpu_count()} CPUs, load average {os.getloadavg()}")
+    walls, cpus = {}, {}
     for rep in range(repeats):
         out = {}
         for strategy in ("full", "propagate"):
@@ -83,15 +84,32 @@ def speed(repeats):
             ok = st == 0
             out[strategy] = (len(u), t1 - t0, t2 - t1, t3 - t2, c1 - c0, c3 - c1, it[ok].mean(),
                              rms(u[ok] - synthetic.truth(fld, f.points[ok])))
+        # End to end, as a user calls it: match(refine="icgn") with propagation, every step included
+        # (grey conversion, min_std, CSM seed, B-spline coefficients, IC-GN).
+        t0, c0 = time.perf_counter(), time.process_time()
+        f = optistrain.match(ref, cur, block=32, step=16, search=16, outliers=None, smooth=0, strategy="propagate",
+                             refine="icgn")
+        te, ce = time.perf_counter() - t0, time.process_time() - c0
+        ok = f.status == 0
+        walls.setdefault("e2e", []).append(te), cpus.setdefault("e2e", []).append(ce)
+        e2e = (te, ce, f.iterations[ok].mean(), rms(f.u[ok] - synthetic.truth(fld, f.points[ok])))
         t0, c0 = time.perf_counter(), time.process_time()
         flow = cv2.calcOpticalFlowFarneback(ref, cur, None, pyr_scale=0.5, levels=4, winsize=21, iterations=3,
                                             poly_n=7, poly_sigma=1.5, flags=0)
         tf, cf = time.perf_counter() - t0, time.process_time() - c0
+        walls.setdefault("farneback", []).append(tf), cpus.setdefault("farneback", []).append(cf)
         for k, v in out.items():
             print(f"round {rep}: CSM {k}: n={v[0]} seed {v[1]:.3f} s wall ({v[4]:.3f} CPU), B-spline prefilter "
                   f"{v[2]:.3f} s, IC-GN {v[3]:.3f} s wall ({v[5]:.3f} CPU), total {v[1] + v[2] + v[3]:.3f} s; "
                   f"{v[6]:.2f} iterations/point, RMS {v[7]:.4f} px")
+        print(f"round {rep}: match(refine='icgn', strategy='propagate') end to end {e2e[0]:.3f} s wall ({e2e[1]:.3f} CPU); "
+              f"{e2e[2]:.2f} iterations/point, RMS {e2e[3]:.4f} px")
         print(f"round {rep}: Farneback {tf:.3f} s wall ({cf:.3f} CPU)")
+    med = {k: (np.median(walls[k]), np.median(cpus[k])) for k in walls}
+    print(f"medians over {repeats} rounds: match(refine='icgn', propagate) {med['e2e'][0]:.3f} s wall "
+          f"({med['e2e'][1]:.3f} CPU), Farneback {med['farneback'][0]:.3f} s wall ({med['farneback'][1]:.3f} CPU): "
+          f"ratio {med['e2e'][0] / med['farneback'][0]:.2f} wall, {med['e2e'][1] / med['farneback'][1]:.2f} CPU; "
+          f"load average after {os.getloadavg()}")
 
 
 def noise_scaling():
@@ -140,7 +158,11 @@ if __name__ == "__main__":
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--split", action="store_true", help="only the per-pixel cost split of IC-GN")
     ap.add_argument("--noise", action="store_true", help="only the sweep RMS against the noise level")
+    ap.add_argument("--speed", action="store_true", help="only the 2048 px speed case")
     args = ap.parse_args()
+    if args.speed:
+        speed(args.repeats)
+        raise SystemExit
     if args.split:
         cost_split()
         raise SystemExit

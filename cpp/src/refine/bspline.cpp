@@ -19,33 +19,43 @@ namespace {
 constexpr double kPole = -0.26794919243112270;  // sqrt(3) - 2
 constexpr double kGain = 6.0;                    // (1 - z)(1 - 1/z)
 
-// In-place prefilter of one line of n samples (mirror boundaries, "whole-sample symmetric").
-void prefilter_line(double* c, int n) {
+// In-place prefilter of L interleaved lines of n samples each (sample k of line l at c[k L + l]),
+// mirror boundaries ("whole-sample symmetric"). The recursion is one serial chain per line; L
+// lines side by side put independent chains into SIMD lanes. Every line gets exactly the
+// arithmetic it would get alone, so the coefficients do not depend on which lines share a pass.
+template <int L>
+void prefilter_lines(double* c, int n) {
   if (n < 2) return;
   const double z = kPole;
-  for (int k = 0; k < n; ++k) c[k] *= kGain;
+  for (std::ptrdiff_t k = 0; k < static_cast<std::ptrdiff_t>(n) * L; ++k) c[k] *= kGain;
   // Causal initialisation: truncated sum, |z|^horizon < 1e-12.
   const int horizon = std::min(n, 22);
-  double zn = z, sum = c[0];
+  double zn = z, sum[L];
+  for (int l = 0; l < L; ++l) sum[l] = c[l];
   if (horizon < n) {
-    for (int k = 1; k < horizon; ++k, zn *= z) sum += zn * c[k];
+    for (int k = 1; k < horizon; ++k, zn *= z)
+      for (int l = 0; l < L; ++l) sum[l] += zn * c[k * L + l];
   } else {  // short line: exact mirror-symmetric sum
     const double iz = 1.0 / z;
     double z2n = std::pow(z, n - 1);
-    sum = c[0] + z2n * c[n - 1];
+    for (int l = 0; l < L; ++l) sum[l] = c[l] + z2n * c[(n - 1) * L + l];
     z2n *= z2n * iz;
     for (int k = 1; k < n - 1; ++k) {
-      sum += (zn + z2n) * c[k];
+      for (int l = 0; l < L; ++l) sum[l] += (zn + z2n) * c[k * L + l];
       zn *= z;
       z2n *= iz;
     }
-    sum /= 1.0 - zn * zn;
+    for (int l = 0; l < L; ++l) sum[l] /= 1.0 - zn * zn;
   }
-  c[0] = sum;
-  for (int k = 1; k < n; ++k) c[k] += z * c[k - 1];
-  c[n - 1] = (z / (z * z - 1.0)) * (z * c[n - 2] + c[n - 1]);
-  for (int k = n - 2; k >= 0; --k) c[k] = z * (c[k + 1] - c[k]);
+  for (int l = 0; l < L; ++l) c[l] = sum[l];
+  for (int k = 1; k < n; ++k)
+    for (int l = 0; l < L; ++l) c[k * L + l] += z * c[(k - 1) * L + l];
+  for (int l = 0; l < L; ++l) c[(n - 1) * L + l] = (z / (z * z - 1.0)) * (z * c[(n - 2) * L + l] + c[(n - 1) * L + l]);
+  for (int k = n - 2; k >= 0; --k)
+    for (int l = 0; l < L; ++l) c[k * L + l] = z * (c[(k + 1) * L + l] - c[k * L + l]);
 }
+
+constexpr int kLanes = 8;  // lines filtered side by side
 
 }  // namespace
 
@@ -95,27 +105,33 @@ void BSplineImage::prepare(const ImageView& image, int threads) {
   const double scale = scale_;
 #pragma omp parallel num_threads(nt)
   {
-    std::vector<double> line(static_cast<std::size_t>(std::max(width_, height_)));
+    // Rows, kLanes at a time (interleaved; lanes past the last row stay zero and are not kept).
+    std::vector<double> lines(static_cast<std::size_t>(std::max(width_, height_)) * kLanes);
 #pragma omp for schedule(static)
-    for (int y = 0; y < height_; ++y) {
-      const float* src = image.row(y);
-      for (int x = 0; x < width_; ++x) line[x] = std::min(std::max(src[x], lo), hi) * scale;  // power of two: exact
-      prefilter_line(line.data(), width_);
-      float* dst = c_.data() + y * w;
-      for (int x = 0; x < width_; ++x) dst[x] = static_cast<float>(line[x]);
+    for (int y0 = 0; y0 < height_; y0 += kLanes) {
+      const int m = std::min(kLanes, height_ - y0);
+      if (m < kLanes) std::fill(lines.begin(), lines.end(), 0.0);
+      for (int l = 0; l < m; ++l) {
+        const float* src = image.row(y0 + l);
+        for (int x = 0; x < width_; ++x)
+          lines[static_cast<std::size_t>(x) * kLanes + l] = std::min(std::max(src[x], lo), hi) * scale;  // power of two: exact
+      }
+      prefilter_lines<kLanes>(lines.data(), width_);
+      for (int l = 0; l < m; ++l) {
+        float* dst = c_.data() + (y0 + l) * w;
+        for (int x = 0; x < width_; ++x) dst[x] = static_cast<float>(lines[static_cast<std::size_t>(x) * kLanes + l]);
+      }
     }
-    // Columns in strips of 8 so that each pass reads contiguous memory.
-    constexpr int kStrip = 8;
-    std::vector<double> strip(static_cast<std::size_t>(height_) * kStrip);
+    // Columns in strips of kLanes, whose samples are contiguous in memory as read.
 #pragma omp for schedule(static)
-    for (int x0 = 0; x0 < width_; x0 += kStrip) {
-      const int m = std::min(kStrip, width_ - x0);
+    for (int x0 = 0; x0 < width_; x0 += kLanes) {
+      const int m = std::min(kLanes, width_ - x0);
+      if (m < kLanes) std::fill(lines.begin(), lines.end(), 0.0);
       for (int y = 0; y < height_; ++y)
-        for (int j = 0; j < m; ++j) strip[static_cast<std::size_t>(j) * height_ + y] = c_[y * w + x0 + j];
-      for (int j = 0; j < m; ++j) prefilter_line(strip.data() + static_cast<std::size_t>(j) * height_, height_);
+        for (int j = 0; j < m; ++j) lines[static_cast<std::size_t>(y) * kLanes + j] = c_[y * w + x0 + j];
+      prefilter_lines<kLanes>(lines.data(), height_);
       for (int y = 0; y < height_; ++y)
-        for (int j = 0; j < m; ++j)
-          c_[y * w + x0 + j] = static_cast<float>(strip[static_cast<std::size_t>(j) * height_ + y]);
+        for (int j = 0; j < m; ++j) c_[y * w + x0 + j] = static_cast<float>(lines[static_cast<std::size_t>(y) * kLanes + j]);
     }
   }
 }
