@@ -246,3 +246,21 @@ def test_noisy_images_warn_towards_prefilter():
         optistrain.match(ref, cur, search=4, prefilter=1.0, **RAW)          # the remedy: no warning
         clean = synthetic.pair((320, 320), field=field, noise=1.0, seed=4)
         optistrain.match(*clean, search=4, **RAW)                          # clean images: no warning
+
+
+@pytest.mark.skipif(bool(__import__("os").environ.get("OPTISTRAIN_PORTABLE_KERNELS")),
+                    reason="already running the portable kernels")
+def test_portable_kernels_pass_the_same_tests():
+    """Where the CPU has AVX-512 the affine passes run cpp/src/refine/affine_avx512.cpp; the portable
+    loops (other CPUs) are checked by running the literal-step, sweep, lighting, deformation and
+    thread-count tests again with OPTISTRAIN_PORTABLE_KERNELS=1 (read once, when the core loads)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "OPTISTRAIN_PORTABLE_KERNELS": "1"}
+    keys = "literal or sweep or brightness or deformation or thread_count"
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", __file__, "-k", keys],
+                         env=env, capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-2000:]
+    assert " passed" in run.stdout and "skipped" not in run.stdout.split("\n")[-2], run.stdout[-500:]

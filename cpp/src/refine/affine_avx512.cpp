@@ -9,6 +9,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
+#include <cstring>
 
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
 // GCC 12 warns inside its own headers that the _mm512_undefined_* placeholders of some
@@ -133,6 +135,9 @@ OPTISTRAIN_AVX512 inline __m512d load8(const float* p, __mmask8 k) {
 
 bool have_avx512() {
   static const bool yes = [] {
+    // OPTISTRAIN_PORTABLE_KERNELS=1 runs the portable loops instead (to test them on this CPU).
+    const char* portable = std::getenv("OPTISTRAIN_PORTABLE_KERNELS");
+    if (portable && *portable && std::strcmp(portable, "0") != 0) return false;
     __builtin_cpu_init();
     return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512dq") &&
            __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512vl") &&

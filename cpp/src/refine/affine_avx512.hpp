@@ -9,7 +9,8 @@
 
 namespace optistrain::refine::detail {
 
-// True when this CPU runs the functions below (AVX-512 F, DQ, BW and VL); decided once.
+// True when this CPU runs the functions below (AVX-512 F, DQ, BW and VL) and the environment
+// variable OPTISTRAIN_PORTABLE_KERNELS is unset, empty or 0; decided once per process.
 bool have_avx512();
 
 // Reference pass over the N x N block with top-left `r` (rows `stride` floats apart; the two
