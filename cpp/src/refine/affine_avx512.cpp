@@ -12,7 +12,8 @@
 #include <cstdlib>
 #include <cstring>
 
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+// GCC and clang on x86-64 (not clang-cl: __builtin_cpu_supports needs compiler-rt there).
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__)) && !defined(_MSC_VER)
 // GCC 12 warns inside its own headers that the _mm512_undefined_* placeholders of some
 // intrinsics "may be" or "are used uninitialized" (they are never read): not this file's code.
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
