@@ -91,7 +91,7 @@ TEST(AffineAvx512, SamplingSumsMatchTheInterpolant) {
       const double cx = 90.4, cy = 85.7, dx0 = -0.5 * (N - 1) + 0.1, dy0 = -0.5 * (N - 1) - 0.3;
       std::vector<double> ft(N * N), gx(N * N), gy(N * N);
       for (int k = 0; k < N * N; ++k) ft[k] = weight(rng), gx[k] = weight(rng), gy[k] = weight(rng);
-      const AffinePass p{b.coefficients(), b.width(), N, dx0, dy0, cx + 2.37, cy - 1.61,
+      const AffinePass p{b.coefficients(), b.width(), 0, 0, N, dx0, dy0, cx + 2.37, cy - 1.61,
                          1.0 + wp[0], wp[1], wp[2], 1.0 + wp[3], ft.data(), gx.data(), gy.data()};
       double got[9];
       refine::detail::sample_affine_avx512(p, got);

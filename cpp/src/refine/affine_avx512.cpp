@@ -52,11 +52,13 @@ OPTISTRAIN_AVX512 inline void weights1(float t, float w[4]) {
   w[3] = (t2 * t) * (1.0f / 6.0f);
 }
 
-OPTISTRAIN_AVX512 inline float sample1(const float* c, std::ptrdiff_t cw, int ix, int iy, float tx, float ty) {
+// (ix, iy): image node indices; the coefficients' top-left node is (ox, oy).
+OPTISTRAIN_AVX512 inline float sample1(const float* c, std::ptrdiff_t cw, int ox, int oy, int ix, int iy, float tx,
+                                       float ty) {
   float wx[4], wy[4];
   weights1(tx, wx);
   weights1(ty, wy);
-  const float* p = c + (static_cast<std::ptrdiff_t>(iy) - 1) * cw + (ix - 1);
+  const float* p = c + (static_cast<std::ptrdiff_t>(iy) - oy - 1) * cw + (static_cast<std::ptrdiff_t>(ix) - ox - 1);
   float g = 0.0f;
   for (int r = 0; r < 4; ++r, p += cw) {
     float h = wx[0] * p[0];
@@ -79,9 +81,9 @@ OPTISTRAIN_AVX512 inline __m512 across(const float* q, __mmask16 lo, __mmask16 h
   return _mm512_fmadd_ps(wx[3], _mm512_permutex2var_ps(a, tap[3], b), h);
 }
 
-// 16 samples (lanes beyond `lanes` are zero) at integer nodes ix, iy and fractions tx, ty.
-OPTISTRAIN_AVX512 inline __m512 sample16(const float* c, std::ptrdiff_t cw, __mmask16 lanes, __m512i ix,
-                                          __m512i iy, __m512 tx, __m512 ty) {
+// 16 samples (lanes beyond `lanes` are zero) at integer (image) nodes ix, iy and fractions tx, ty.
+OPTISTRAIN_AVX512 inline __m512 sample16(const float* c, std::ptrdiff_t cw, int ox, int oy, __mmask16 lanes,
+                                          __m512i ix, __m512i iy, __m512 tx, __m512 ty) {
   const int ix0 = _mm512_mask_reduce_min_epi32(lanes, ix), ix1 = _mm512_mask_reduce_max_epi32(lanes, ix);
   const int iy0 = _mm512_mask_reduce_min_epi32(lanes, iy), iy1 = _mm512_mask_reduce_max_epi32(lanes, iy);
   if (ix1 - ix0 > kMaxColumnSpan || iy1 - iy0 > kMaxRowSpan) {
@@ -89,7 +91,7 @@ OPTISTRAIN_AVX512 inline __m512 sample16(const float* c, std::ptrdiff_t cw, __mm
     alignas(64) float fx[16], fy[16], g[16] = {};
     _mm512_store_si512(jx, ix), _mm512_store_si512(jy, iy), _mm512_store_ps(fx, tx), _mm512_store_ps(fy, ty);
     for (int k = 0; k < 16; ++k)
-      if (lanes >> k & 1) g[k] = sample1(c, cw, jx[k], jy[k], fx[k], fy[k]);
+      if (lanes >> k & 1) g[k] = sample1(c, cw, ox, oy, jx[k], jy[k], fx[k], fy[k]);
     return _mm512_load_ps(g);
   }
   __m512 wx[4], wy[4];
@@ -102,7 +104,7 @@ OPTISTRAIN_AVX512 inline __m512 sample16(const float* c, std::ptrdiff_t cw, __mm
   const __m512i tap[4] = {off, _mm512_add_epi32(off, _mm512_set1_epi32(1)),
                           _mm512_add_epi32(off, _mm512_set1_epi32(2)), _mm512_add_epi32(off, _mm512_set1_epi32(3))};
   const __m512i drow = _mm512_sub_epi32(iy, _mm512_set1_epi32(iy0));  // 0 .. iy1 - iy0 per lane
-  const float* row = c + (static_cast<std::ptrdiff_t>(iy0) - 1) * cw + (ix0 - 1);
+  const float* row = c + (static_cast<std::ptrdiff_t>(iy0) - oy - 1) * cw + (static_cast<std::ptrdiff_t>(ix0) - ox - 1);
   __m512 g = _mm512_setzero_ps();
   if (iy0 == iy1) {  // the common case: the 16 samples share their four rows
     for (int r = 0; r < 4; ++r) g = _mm512_fmadd_ps(wy[r], across(row + r * cw, lo, hi, tap, wx), g);
@@ -235,7 +237,7 @@ OPTISTRAIN_AVX512 void sample_affine_avx512(const AffinePass& p, double sums[9])
       split(_mm512_fmadd_pd(a1, dxh, xr), ixh, txh);
       split(_mm512_fmadd_pd(b1, dxl, yr), iyl, tyl);
       split(_mm512_fmadd_pd(b1, dxh, yr), iyh, tyh);
-      const __m512 g = sample16(p.c, p.cw, lanes, _mm512_inserti64x4(_mm512_castsi256_si512(ixl), ixh, 1),
+      const __m512 g = sample16(p.c, p.cw, p.ox, p.oy, lanes, _mm512_inserti64x4(_mm512_castsi256_si512(ixl), ixh, 1),
                                 _mm512_inserti64x4(_mm512_castsi256_si512(iyl), iyh, 1),
                                 _mm512_insertf32x8(_mm512_castps256_ps512(txl), txh, 1),
                                 _mm512_insertf32x8(_mm512_castps256_ps512(tyl), tyh, 1));

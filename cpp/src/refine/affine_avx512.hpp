@@ -26,11 +26,13 @@ double prepare_affine_avx512(const float* r, std::ptrdiff_t stride, int N, doubl
 
 // Sampling pass over an N x N subset warped by x' = x0 + a1 dx + a2 dy, y' = y0 + b1 dx + b2 dy
 // (x0 = cx + a[0], y0 = cy + b[0]), dx = dx0 + j, dy = dy0 + i, through the B-spline
-// coefficients `c` (rows `cw` floats apart); every sample's 4 x 4 kernel must lie inside them
-// (the caller checks the parallelogram's corners). ft, gx, gy from the reference pass.
+// coefficients `c` (rows `cw` floats apart, node (ox, oy) first: positions are image positions);
+// every sample's 4 x 4 kernel must lie inside them (the caller checks the parallelogram's
+// corners). ft, gx, gy from the reference pass.
 struct AffinePass {
   const float* c;
   std::ptrdiff_t cw;
+  int ox, oy;
   int N;
   double dx0, dy0, x0, y0;
   double a1, a2, b1, b2;

@@ -349,8 +349,10 @@ bool sample6(const BSplineImage& cur, const Subset& q, const Warp& w, const doub
       return false;
   }
   const std::size_t n = static_cast<std::size_t>(q.N) * q.N;
-  const detail::AffinePass pass{cur.coefficients(), cur.width(), q.N,  q.dx0,  q.dy0,      q.cx + w.a[0],
-                                q.cy + w.b[0],      w.a[1],      w.a[2], w.b[1], w.b[2], ft, J, J + n};
+  const detail::AffinePass pass{cur.coefficients(), cur.width(),   cur.origin_x(), cur.origin_y(), q.N,
+                                q.dx0,              q.dy0,         q.cx + w.a[0],  q.cy + w.b[0],  w.a[1],
+                                w.a[2],             w.b[1],        w.b[2],         ft,             J,
+                                J + n};
   detail::sample_affine_avx512(pass, sums);
   return true;
 }
