@@ -19,7 +19,8 @@ __all__ = ["SUBPIXEL", "SHAPES", "MEASURES", "STRUCTS", "core", "match_struct", 
 
 SUBPIXEL = {"gaussian": core.Subpixel.gaussian_lm, "gaussian_3point": core.Subpixel.gaussian_3point,
             "none": core.Subpixel.none}
-SHAPES = {"affine": core.RefineShape.affine, "quadratic": core.RefineShape.quadratic}
+# "auto" runs the affine shape function first (analysis/shape_choice.py raises the order per subset).
+SHAPES = {"affine": core.RefineShape.affine, "quadratic": core.RefineShape.quadratic, "auto": core.RefineShape.affine}
 MEASURES = {"small": core.StrainMeasure.small, "green": core.StrainMeasure.green, "log": core.StrainMeasure.log}
 
 

@@ -16,6 +16,9 @@ from .filters import replace_outliers_arrays, smooth_arrays
 from .grid import block_grid, default_block, inside_roi
 from .images import as_pair, as_roi, brightness_map, float32_scale, prefilter as gaussian_prefilter
 from .masks import blocks_touching, mask_of, match_margin, prepare_mask, usable_pixels
+from .noise import AUTO_PREFILTER, noise_estimate
+from .recovery import retry_from_neighbours
+from .shape_choice import raise_order_where_structured
 from .refinement import refine_icgn, refine_struct_for, warn_if_refinement_struggles
 
 __all__ = ["MATCH_SECTIONS", "default_min_std", "match", "match_settings", "similarity_map"]
@@ -52,7 +55,7 @@ def settings_record(s: Settings, block: int, step: int, search: int, min_std: fl
     m, r = s.match, s.refine
     record = dict(block=block, step=step, search=search, k=m.k, subpixel=m.subpixel, fit_window=m.fit_window,
                   shift_iterations=m.shift_iterations, normalize=m.normalize, strategy=m.strategy,
-                  outliers=m.outliers, smooth=m.smooth, min_std=min_std, min_score=m.min_score, roi=roi,
+                  outliers=m.outliers, smooth=s.smooth_sigma(), min_std=min_std, min_score=m.min_score, roi=roi,
                   refine=r.refine, prefilter=m.prefilter)
     if r.refine is not None:
         record.update(shape=r.shape, refine_tolerance=r.refine_tolerance, max_iterations=r.max_iterations,
@@ -134,6 +137,23 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
     :func:`optistrain.analysis.images.prefilter`.
     """
     s = match_settings(settings, options)
+    geometry = dict(roi=roi, search_centres=search_centres, calibration=calibration, client=client, tiles=tiles)
+    if s.match.prefilter is not None:
+        return _match(ref, cur, s, **geometry)[0]
+    # prefilter = None: match unfiltered, measure the noise from IC-GN's ZNCC, and match again
+    # with the prefilter where the noise dominates the speckle's gradients (analysis/noise.py).
+    field, noise = _match(ref, cur, s.replace(prefilter=0.0), **geometry)
+    if noise is not None and noise.noisy:
+        field = _match(ref, cur, s.replace(prefilter=AUTO_PREFILTER), **geometry)[0]
+    if noise is not None:
+        field.settings.update(prefilter_auto=True, noise_sigma=noise.sigma, noise_ratio=noise.ratio,
+                              noise_displacement=noise.displacement)
+    return field
+
+
+def _match(ref, cur, s: Settings, *, roi, search_centres, calibration, client, tiles):
+    """:func:`match` with a resolved prefilter: the Field, and the noise IC-GN measured (None
+    without refinement)."""
     m, threads = s.match, s.run.threads
     masks = (mask_of(ref), mask_of(cur))
     check_tiles(tiles, client)
@@ -187,11 +207,17 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
         status[hit & (status != int(core.Status.outside))] = \
             int(core.Status.outside)
 
-    extra = {}
+    extra, noise = {}, None
     if refining:
         rs = refine_struct_for(s.refine, block, threads)
         rs.min_std = min_std
-        grad, iterations, zncc, _ = refine_icgn(ref, cur, centres, u, status, rs)
+        spline = core.BSplineImage(cur, rs.threads)
+        grad, iterations, zncc, _ = refine_icgn(ref, spline, centres, u, status, rs)
+        noise = noise_estimate(ref, centres, block, zncc, iterations > 0)
+        if s.refine.refine_retry:
+            retry_from_neighbours(ref, spline, centres, u, status, grad, iterations, zncc, grid_shape, rs)
+        if s.refine.shape == "auto":
+            raise_order_where_structured(ref, spline, centres, u, status, grad, iterations, zncc, rs, m.prefilter)
         extra = dict(gradient=grad, iterations=iterations, zncc=zncc)
         if m.prefilter == 0:
             warn_if_refinement_struggles(iterations, status)
@@ -199,11 +225,16 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
     if m.outliers is not None:
         replace_outliers_arrays(u, status, grid_shape, m.outliers, factor=m.outlier_factor, floor=m.outlier_floor,
                                 threshold=m.median_threshold, eps=m.median_eps)
-    smooth_arrays(u, status, grid_shape, m.smooth, threads)
+    sigma = s.smooth_sigma() if m.smooth is not None or noise is None else noise.smooth_sigma()
+    smooth_arrays(u, status, grid_shape, sigma, threads)
 
     record = settings_record(s, block, step, search, min_std / grey_scale, roi is not None)
+    record["smooth"] = sigma
     record["calibration"] = None if calibration is None else calibration.to_dict()
-    return Field(points=centres, u=u, score=score, status=status, grid_shape=grid_shape, settings=record, **extra)
+    if refining:
+        record["refine_retry"] = s.refine.refine_retry
+    field = Field(points=centres, u=u, score=score, status=status, grid_shape=grid_shape, settings=record, **extra)
+    return field, noise
 
 
 match.__doc__ += options_section(MATCH_SECTIONS, MATCH_EXTRA)

@@ -72,8 +72,11 @@ class MatchSettings:
                                      minimum=0.0, maximum=1e6)
     median_eps: float = option(0.1, "median test: noise level added to the neighbours' median residual", "float",
                                unit="px", minimum=0.0, maximum=1e9)
-    smooth: float = option(0.5, "Gaussian smoothing of the displacement field, sigma (0: off)", "float",
-                           unit="grid units", minimum=0.0, maximum=100.0)
+    smooth: float | None = option(None, "Gaussian smoothing of the displacement field, sigma (0: off)", "float",
+                                  unit="grid units", minimum=0.0, maximum=100.0,
+                                  auto="with refine = 'icgn' 0.5 where the displacement scatter predicted from the "
+                                  "measured noise exceeds 0.01 px, else 0 (smoothing would only blur fine detail; "
+                                  "optistrain.analysis.noise; track() uses 0); 0.5 without (the paper's value)")
     min_std: float | None = option(None, "blocks whose grey-level standard deviation is at most this are "
                                    "low_texture", "float", unit="grey levels", minimum=0.0,
                                    auto="0.3 % of the reference image's grey-level range")
@@ -84,25 +87,33 @@ class MatchSettings:
                                "int", unit="px", minimum=1)
     collapse: float = option(0.75, "strategy = 'propagate': a full search where the score falls below this times "
                              "the neighbour's", "float", minimum=0.0, maximum=1.0)
-    prefilter: float = option(0.0, "Gaussian blur of both images before matching, sigma (0: off; 0.5-1.5 for very "
-                              "noisy images)", "float", unit="px", minimum=0.0, maximum=20.0)
+    prefilter: float | None = option(None, "Gaussian blur of both images before matching, sigma (0: off)", "float",
+                                     unit="px", minimum=0.0, maximum=20.0,
+                                     auto="1.0 where the noise measured by IC-GN dominates the speckle's gradients "
+                                     "(noise-to-gradient ratio > 1, optistrain.analysis.noise; the pair is matched "
+                                     "again), else 0; 0 without refine = 'icgn' and in track()")
 
 
 @dataclass(frozen=True)
 class RefineSettings:
     """IC-GN sub-pixel refinement (inverse-compositional Gauss-Newton on the zero-normalised SSD)."""
 
-    refine: str | None = option(None, "sub-pixel refinement after the CSM match: none (the paper's method) or "
+    refine: str | None = option("icgn", "sub-pixel refinement after the CSM match: none (the paper's method) or "
                                 "'icgn' (IC-GN with a shape function; most accurate, and gives the pointwise strain "
                                 "of strain_method = 'shape')", "str", choices=(None, "icgn"))
-    shape: str = option("affine", "IC-GN shape function: first order (6 parameters) or second order (12)", "str",
-                        choices=("affine", "quadratic"))
+    shape: str = option("auto", "IC-GN shape function: first order (6 parameters), second order (12), or 'auto': "
+                        "affine, and quadratic in the subsets where an F-test finds the affine residual structured "
+                        "(match only; track uses affine; optistrain.analysis.shape_choice)", "str",
+                        choices=("auto", "affine", "quadratic"))
     refine_tolerance: float = option(1e-3, "IC-GN convergence threshold on the parameter update", "float",
                                      unit="px", minimum=1e-6, maximum=1e3)
     max_iterations: int = option(50, "IC-GN iteration cap; a point not converged by then is refine_failed", "int",
                                  minimum=1, maximum=1000)
     min_zncc: float = option(0.5, "refined subsets whose ZNCC ends below this are refine_failed", "float",
                              minimum=-1.0, maximum=1.0)
+    refine_retry: bool = option(True, "second IC-GN try for the points refused (low_score, search_edge, refine_failed), "
+                         "started from the median of their valid neighbours' solution; kept where it converges "
+                         "(match only; optistrain.analysis.recovery)", "bool")
 
 
 @dataclass(frozen=True)
@@ -227,7 +238,7 @@ class Settings:
 
     def _check_consistency(self) -> None:
         r, m, t, run = self.refine, self.match, self.track, self.run
-        if r.refine is None and r.shape != "affine":
+        if r.refine is None and r.shape == "quadratic":
             raise SettingsError(f"shape = {r.shape!r} only applies with refine = 'icgn'")
         if t.update == "displacement" and t.max_displacement is None:
             raise SettingsError("update = 'displacement' needs max_displacement (px, or mm with a scale)")
@@ -256,7 +267,8 @@ class Settings:
           (``normalize = False``), no score threshold (``min_score = -1``), only constant blocks
           refused (``min_std = 0``).
         - §4 2-D Gaussian LM on 3 x 3: ``subpixel = "gaussian"``, ``fit_window = 3``; no image-shift
-          iterations (``shift_iterations = 0``), no IC-GN (``refine = None``), no prefilter.
+          iterations (``shift_iterations = 0``), no IC-GN (``refine = None``, ``refine_retry = False``), no
+          prefilter (``prefilter = 0``).
         - §5.1 anomalous vectors, half the neighbours' RMS: ``outliers = "rms"``,
           ``outlier_factor = 0.5``, no floor (``outlier_floor = 0``).
         - §5.2 Gaussian smoothing: ``smooth = 0.5`` grid units.
@@ -267,9 +279,20 @@ class Settings:
           non-collinear valid neighbours give a strain).
         """
         return cls().replace(normalize=False, min_score=-1.0, min_std=0.0, shift_iterations=0, refine=None,
-                             prefilter=0.0, outliers="rms", outlier_factor=0.5, outlier_floor=0.0, smooth=0.5,
+                             prefilter=0.0, refine_retry=False, shape="affine", outliers="rms", outlier_factor=0.5, outlier_floor=0.0, smooth=0.5,
                              strategy="full", subpixel="gaussian", fit_window=3, k=0.2, update="every", every=10,
                              predict="previous", research=None, strain_support=0.0)
+
+    # -- values resolved from the settings alone ---------------------------------------------------
+    def smooth_sigma(self) -> float:
+        """``smooth`` resolved without measuring the images (grid units): its value, or with
+        ``smooth = None`` 0 when IC-GN refines (each subset already averages the field; smoothing on
+        top only blurs fine detail: 0.140 px instead of 0.188 on a 60 px sinusoid,
+        bench/hard_images.py) and the paper's 0.5 without. :func:`optistrain.match` smooths the
+        noisy pairs it measures (:meth:`optistrain.analysis.noise.NoiseEstimate.smooth_sigma`)."""
+        if self.match.smooth is not None:
+            return self.match.smooth
+        return 0.0 if self.refine.refine is not None else 0.5
 
     # -- flat access -----------------------------------------------------------------------------
     def replace(self, **overrides) -> Settings:

@@ -136,7 +136,7 @@ class Tracker:
         if m.outliers is not None:
             replace_outliers_arrays(d, status, self.grid_shape, m.outliers, factor=m.outlier_factor,
                                     floor=m.outlier_floor, threshold=m.median_threshold, eps=m.median_eps)
-        smooth_arrays(d, status, self.grid_shape, m.smooth, self.threads)
+        smooth_arrays(d, status, self.grid_shape, self.s.smooth_sigma(), self.threads)
         valid = is_valid(status)
         d[~valid] = d_pred[~valid]
         fill_lost(d, valid, self.grid_shape, self.threads)

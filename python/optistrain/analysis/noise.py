@@ -1,0 +1,130 @@
+"""The image noise measured from a refined match, and how it compares with the speckle's gradients.
+
+After IC-GN, each subset's zero-normalised correlation ZNCC = rho holds what the shape function
+does not explain. With independent noise of standard deviation sigma in both images and a subset
+of grey-level variance var (signal + noise), rho = 1 - sigma^2 / var to first order, so
+
+    sigma_i = std_i * sqrt(1 - rho_i)        (grey levels, per subset)
+
+is a noise estimate that the motion between the images does not inflate (a difference of the
+two images would: half a pixel of shift of a speckle is tens of grey levels). Its median over
+the refined subsets is the image's noise level.
+
+The noise enters IC-GN through the reference's gradients: a central difference of white noise
+has variance sigma^2 / 2 per component. The **noise-to-gradient ratio**
+
+    q = (sigma^2 / 2) / (G - sigma^2 / 2),   G = the subset's mean squared gradient per component
+
+compares the noise's share of the gradient power with the speckle's. Where q > 1 the noise
+dominates the gradients: the Gauss-Newton Hessian is mostly noise, IC-GN needs tens of iterations
+and many subsets fail (DIC Challenge 1.0 Sample 2: q = 1.6, median 25 iterations, 18 % failed);
+a Gaussian prefilter of both images then helps (``prefilter = None`` applies one there). Elsewhere
+it removes more signal than noise (Sample 4, q = 0.4: 0.041 px raw, 0.060 px prefiltered).
+
+The same two numbers predict the scatter of each subset's displacement (Pan et al. 2008, the
+sum of squared subset intensity gradients SSSIG = n (G - sigma^2 / 2) of its n pixels):
+
+    sigma_u = sqrt(2) sigma / sqrt(SSSIG)    (px, per component)
+
+Where its median exceeds ``NOISY_DISPLACEMENT`` the field is smoothed (``smooth = None``): there
+the noise, not the field's detail, dominates what smoothing removes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["AUTO_PREFILTER", "AUTO_SMOOTH", "NOISY_DISPLACEMENT", "NOISY_RATIO", "NoiseEstimate", "box_means", "noise_estimate"]
+
+# q above which the noise dominates the gradients and the prefilter is applied (module docstring).
+NOISY_RATIO = 1.0
+# The Gaussian sigma (px) applied then: DIC Challenge Sample 2 and the synthetic sweep of
+# bench/hard_images.py --noise-sweep (0.5 removes too little noise there, 1.5 too much texture).
+AUTO_PREFILTER = 1.0
+# Predicted displacement scatter (px) above which smooth = None smooths with AUTO_SMOOTH grid units:
+# three times IC-GN's scatter on clean images (0.003 px), where the 0.64x noise reduction of the
+# smoothing outweighs its blur (Samples 2 and 4: 0.03-0.1 px predicted), and below which smoothing
+# only blurs detail (Samples 1, 3, 5, 12: 0.001-0.006 px).
+NOISY_DISPLACEMENT = 0.01
+AUTO_SMOOTH = 0.5
+
+
+@dataclass(frozen=True)
+class NoiseEstimate:
+    """Image-level noise of a refined match.
+
+    Attributes
+    ----------
+    sigma : float
+        Median per-subset noise, grey levels (NaN when no subset was refined).
+    ratio : float
+        Median noise-to-gradient ratio q (module docstring; inf where the gradients are all noise).
+    displacement : float
+        Median predicted scatter of a subset's displacement per component, px (module docstring).
+    subsets : int
+        Subsets the medians are taken over.
+    """
+
+    sigma: float
+    ratio: float
+    displacement: float
+    subsets: int
+
+    @property
+    def noisy(self) -> bool:
+        """Whether the noise dominates the speckle's gradients (q > NOISY_RATIO)."""
+        return bool(self.ratio > NOISY_RATIO)
+
+    def smooth_sigma(self) -> float:
+        """The smoothing ``smooth = None`` applies after IC-GN (grid units; module docstring)."""
+        return AUTO_SMOOTH if self.displacement > NOISY_DISPLACEMENT else 0.0
+
+
+def box_means(image: np.ndarray, centres: np.ndarray, block: int) -> np.ndarray:
+    """Mean of `image` over the `block` x `block` px square of each centre (x, y), by an integral
+    image (top-left pixel ``round(c - (block - 1) / 2)``, as the block grid; clipped to the image)."""
+    h, w = image.shape
+    s = np.zeros((h + 1, w + 1))
+    s[1:, 1:] = np.cumsum(np.cumsum(image, axis=0, dtype=np.float64), axis=1)
+    x0 = np.clip(np.floor(centres[:, 0] - (block - 1) / 2 + 0.5).astype(np.int64), 0, w - 1)
+    y0 = np.clip(np.floor(centres[:, 1] - (block - 1) / 2 + 0.5).astype(np.int64), 0, h - 1)
+    x1, y1 = np.minimum(x0 + block, w), np.minimum(y0 + block, h)
+    total = s[y1, x1] - s[y0, x1] - s[y1, x0] + s[y0, x0]
+    return total / ((x1 - x0) * (y1 - y0))
+
+
+def noise_estimate(ref: np.ndarray, centres: np.ndarray, block: int, zncc: np.ndarray,
+                   refined: np.ndarray) -> NoiseEstimate:
+    """The noise level and noise-to-gradient ratio of a refined match (module docstring).
+
+    Parameters
+    ----------
+    ref : (H, W) float array
+        Reference image as matched (after any prefilter), grey levels.
+    centres : (n, 2) float64
+        Subset centres (x, y), px.
+    block : int
+        Subset side, px.
+    zncc : (n,) float64
+        Final IC-GN ZNCC per subset.
+    refined : (n,) bool
+        Subsets IC-GN ran on (converged or not).
+    """
+    pick = refined & np.isfinite(zncc)
+    if not pick.any():
+        return NoiseEstimate(float("nan"), float("nan"), float("nan"), 0)
+    img = np.asarray(ref, dtype=np.float64)
+    c = centres[pick]
+    mean = box_means(img, c, block)
+    var = np.maximum(box_means(img * img, c, block) - mean * mean, 0.0)
+    gy, gx = np.gradient(img)
+    grad = box_means(0.5 * (gx * gx + gy * gy), c, block)
+    noise_var = var * np.clip(1.0 - zncc[pick], 0.0, 1.0)
+    signal = grad - noise_var / 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(signal > 0, (noise_var / 2) / signal, np.inf)
+        scatter = np.where(signal > 0, np.sqrt(2 * noise_var / (block * block * signal)), np.inf)
+    return NoiseEstimate(float(np.sqrt(np.median(noise_var))), float(np.median(ratio)), float(np.median(scatter)),
+                         int(pick.sum()))

@@ -1,0 +1,90 @@
+"""Second IC-GN try for the points a match refused, seeded from their valid neighbours.
+
+A point is refused when its CSM peak scores below ``min_score`` (``low_score``), its peak lies on
+the search window's edge (``search_edge``) or IC-GN did not converge from the CSM estimate
+(``refine_failed``). Where the field is continuous the valid neighbours' solution is a better
+start than the point's own CSM peak (noise or decorrelation moved the peak): IC-GN is run again
+from the component-wise median of the valid 8-neighbours' displacement and gradient. A point is
+recovered (status ``ok``) only if that IC-GN converges with ZNCC >= ``min_zncc``, the core's own
+acceptance test; the others keep their status and values. Recovered points seed their neighbours
+in the next round (at most ``ROUNDS`` rounds), so a refused patch is recovered from its rim inwards.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from ..native import core
+
+__all__ = ["RETRYABLE", "ROUNDS", "retry_from_neighbours"]
+
+RETRYABLE = (int(core.Status.low_score), int(core.Status.search_edge), int(core.Status.refine_failed))
+VALID = (int(core.Status.ok), int(core.Status.replaced))
+ROUNDS = 3
+MIN_NEIGHBOURS = 3
+
+
+def _neighbour_medians(values: np.ndarray, valid: np.ndarray, grid_shape: tuple[int, int]):
+    """Component-wise median of the valid 8-neighbours of every grid point, and their count.
+
+    values : (n, k); valid : (n,) bool; points row-major on `grid_shape`."""
+    rows, cols = grid_shape
+    k = values.shape[1]
+    grid = np.full((rows + 2, cols + 2, k), np.nan)
+    grid[1:-1, 1:-1] = np.where(valid[:, None], values, np.nan).reshape(rows, cols, k)
+    stack = np.stack([grid[1 + dy:rows + 1 + dy, 1 + dx:cols + 1 + dx]
+                      for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)])
+    count = np.sum(np.isfinite(stack[..., 0]), axis=0).reshape(-1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN neighbourhoods: `count` says so
+        med = np.nanmedian(stack, axis=0).reshape(-1, k)
+    return med, count
+
+
+def retry_from_neighbours(ref: np.ndarray, spline: core.BSplineImage, centres: np.ndarray, u: np.ndarray,
+                          status: np.ndarray, gradient: np.ndarray, iterations: np.ndarray, zncc: np.ndarray,
+                          grid_shape: tuple[int, int], settings: core.RefineSettings, rounds: int = ROUNDS) -> int:
+    """Retry the refused points from their valid neighbours' solution, in place (module docstring).
+
+    Parameters
+    ----------
+    ref : (H, W) float32
+        Reference image.
+    spline : core.BSplineImage
+        The current image's B-spline coefficients.
+    centres : (n, 2) float64
+        Subset centres, px, row-major on `grid_shape`.
+    u, status, gradient, iterations, zncc
+        The match's arrays ((n, 2) px, (n,) uint8, (n, 2, 2), (n,) int32, (n,) float64), updated
+        where a point is recovered.
+    grid_shape : (rows, cols)
+    settings : core.RefineSettings
+
+    Returns
+    -------
+    int
+        Points recovered.
+    """
+    recovered = 0
+    for _ in range(rounds):
+        valid = np.isin(status, VALID)
+        state = np.concatenate([u, gradient.reshape(-1, 4)], axis=1)
+        seed, count = _neighbour_medians(state, valid, grid_shape)
+        todo = np.isin(status, RETRYABLE) & (count >= MIN_NEIGHBOURS)
+        if not todo.any():
+            break
+        seeds = np.zeros((len(centres), 12))
+        seeds[todo, :6] = seed[todo]
+        params, its, rho, outcome = core.refine_points(ref, spline, np.ascontiguousarray(centres, np.float64), seeds,
+                                                       todo.astype(np.uint8), settings)
+        done = todo & (outcome == int(core.RefineOutcome.converged))
+        if not done.any():
+            break
+        u[done] = params[done, :2]
+        gradient[done] = params[done, 2:6].reshape(-1, 2, 2)
+        iterations[done], zncc[done] = its[done], rho[done]
+        status[done] = int(core.Status.ok)
+        recovered += int(done.sum())
+    return recovered
