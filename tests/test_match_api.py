@@ -150,9 +150,13 @@ def test_local_corruption_is_flagged_or_replaced():
     ref, cur = synthetic.pair((320, 320), field=field, seed=6)
     cur = cur.copy()
     cur[150:170, 150:170] = np.random.default_rng(1).integers(0, 255, (20, 20))  # local corruption
-    f = optistrain.match(ref, cur, block=32, step=16, search=8, outliers="median", smooth=0)
+    f = optistrain.match(ref, cur, block=32, step=16, search=8, outliers="median", smooth=0, refine=None)
     assert np.all(np.abs(f.u[f.valid] - [3.3, 1.1]) < 0.3)
     assert np.sum(~f.valid) >= 4  # the blocks that are mostly corruption
+    # The defaults (IC-GN, with the neighbour-seeded retry of refused points) may recover a block
+    # the corruption covers partly (ZNCC >= min_zncc), within the same 0.3 px.
+    d = optistrain.match(ref, cur, block=32, step=16, search=8, outliers="median")
+    assert np.all(np.abs(d.u[d.valid] - [3.3, 1.1]) < 0.3) and np.sum(~d.valid) >= 3
 
 
 def planted_field(value=(2.0, -1.0), rows=9, cols=11):

@@ -11,6 +11,7 @@ import pytest
 
 import optistrain
 from optistrain import synthetic
+from optistrain import Settings
 from optistrain.native import core as _core
 from optistrain.analysis.refinement import refine_icgn, refine_settings
 from conftest import rms
@@ -77,10 +78,13 @@ def test_quadratic_shape():
     assert f.settings["shape"] == "quadratic"
 
 
-def test_default_is_the_papers_method():
+def test_default_refines_and_the_paper_preset_does_not():
     ref, cur = synthetic.pair((192, 192), field=synthetic.Translation(0.3, 0.1), noise=1.0, seed=4)
-    f = optistrain.match(ref, cur, block=32, step=16, search=4)
+    f = optistrain.match(ref, cur, Settings.paper(), block=32, step=16, search=4)
     assert f.gradient is None and f.iterations is None and f.zncc is None
+    d = optistrain.match(ref, cur, block=32, step=16, search=4)
+    assert d.settings["refine"] == "icgn" and d.iterations is not None
+    assert rms(d.u[d.valid] - [0.3, 0.1]) < rms(f.u[f.valid] - [0.3, 0.1]) / 2
     with pytest.raises(ValueError, match="refine"):
         optistrain.match(ref, cur, block=32, step=16, search=4, refine="lk")
     with pytest.raises(ValueError, match="shape"):
@@ -163,7 +167,7 @@ def test_prefilter_on_noisy_low_contrast_images():
     from optistrain.analysis.refinement import RefinementWarning
 
     with pytest.warns(RefinementWarning):
-        raw = optistrain.match(ref, cur, search=4, **RAW)
+        raw = optistrain.match(ref, cur, search=4, prefilter=0.0, **RAW)
     pre = optistrain.match(ref, cur, search=4, prefilter=1.0, **RAW)
     for pf, f in ((0.0, raw), (1.0, pre)):
         runs[pf] = (f, rms(f.u[f.valid] - synthetic.truth(field, f.points[f.valid])))
@@ -171,6 +175,24 @@ def test_prefilter_on_noisy_low_contrast_images():
     assert pre.valid.all() and pre.settings["prefilter"] == 1.0
     assert np.median(pre.iterations) <= 8 < np.median(raw.iterations)
     assert e_pre < 0.75 * e_raw and e_pre < 0.13
+    # prefilter = None (the default) measures the noise from IC-GN's ZNCC and chooses the prefilter
+    # here: the noise dominates the gradients (ratio > 1), and the result is the prefiltered one.
+    auto = optistrain.match(ref, cur, search=4, **RAW)
+    assert auto.settings["prefilter"] == 1.0 and auto.settings["noise_ratio"] > 1.0
+    assert 3.0 < auto.settings["noise_sigma"] < 5.0   # the 4 GL rendered
+    np.testing.assert_array_equal(auto.u, pre.u)
+
+
+def test_auto_settings_on_a_clean_pair():
+    """On a clean pair (noise 1 GL, 180 GL contrast) the defaults measure a noise near the 1 GL
+    rendered, keep the images unfiltered and the field unsmoothed."""
+    field = synthetic.Translation(0.35, -0.2)
+    ref, cur = synthetic.pair((256, 256), field=field, noise=1.0, seed=4)
+    f = optistrain.match(ref, cur, block=32, step=16, search=4)
+    st = f.settings
+    assert st["prefilter"] == 0.0 and st["smooth"] == 0.0 and st["noise_ratio"] < 0.05
+    assert 0.7 < st["noise_sigma"] < 1.4 and st["noise_displacement"] < 0.01
+    assert rms(f.u - synthetic.truth(field, f.points)) < 0.0095 and f.valid.all()   # README: 0.0063 px (sweep)
 
 
 @pytest.mark.parametrize("bad", [-0.5, float("nan"), float("inf")])
@@ -227,9 +249,9 @@ def test_refine_settings_refuse_impossible_values():
     with pytest.raises(ValueError, match="refine_tolerance"):
         optistrain.match(ref, cur, block=32, step=16, search=2, refine="icgn", refine_tolerance=1e-9)
     with pytest.raises(ValueError, match="only applies with refine"):
-        optistrain.match(ref, cur, block=32, step=16, search=2, shape="quadratic")
+        optistrain.match(ref, cur, block=32, step=16, search=2, refine=None, shape="quadratic")
     with pytest.raises(ValueError, match="only applies with refine"):
-        optistrain.track([ref, cur], block=32, step=16, search=2, shape="quadratic", progress=False)
+        optistrain.track([ref, cur], block=32, step=16, search=2, refine=None, shape="quadratic", progress=False)
 
 
 def test_noisy_images_warn_towards_prefilter():
@@ -238,11 +260,12 @@ def test_noisy_images_warn_towards_prefilter():
     field = synthetic.Translation(0.35, -0.2)
     ref, cur = synthetic.pair((320, 320), field=field, noise=4.0, seed=4, background=5, contrast=40)
     with pytest.warns(RefinementWarning, match="prefilter"):
-        optistrain.match(ref, cur, search=4, **RAW)
+        optistrain.match(ref, cur, search=4, prefilter=0.0, **RAW)
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("error", RefinementWarning)
         optistrain.match(ref, cur, search=4, prefilter=1.0, **RAW)          # the remedy: no warning
+        optistrain.match(ref, cur, search=4, **RAW)          # prefilter = None chooses the remedy itself
         clean = synthetic.pair((320, 320), field=field, noise=1.0, seed=4)
         optistrain.match(*clean, search=4, **RAW)                          # clean images: no warning

@@ -66,7 +66,8 @@ def test_presets_differ_exactly_where_the_paper_has_no_such_step():
     d, p = Settings.default().to_dict(), Settings.paper().to_dict()
     differ = {k for k in d if d[k] != p[k]}
     assert differ == {"normalize", "min_score", "min_std", "shift_iterations", "outlier_floor", "update", "predict",
-                      "research", "strain_support"}
+                      "research", "strain_support", "refine", "refine_retry", "shape", "prefilter", "smooth"}
+    assert d["refine"] == "icgn" and d["shape"] == "auto" and d["prefilter"] is None and d["smooth"] is None
     assert p["refine"] is None and p["prefilter"] == 0 and p["strategy"] == "full" and p["k"] == 0.2
     assert p["subpixel"] == "gaussian" and p["fit_window"] == 3 and p["outliers"] == "rms"
 
@@ -84,7 +85,7 @@ def test_flat_overrides_and_errors():
     with pytest.raises(ValueError, match="block must be an integer from 3 to 4096"):
         Settings.default().replace(block=5000)
     with pytest.raises(ValueError, match="only applies with refine"):
-        Settings.default().replace(shape="quadratic")
+        Settings.default().replace(refine=None, shape="quadratic")
     with pytest.raises(ValueError, match="'update' is a track option and does not apply to match"):
         optistrain.match(np.zeros((64, 64), np.uint8), np.zeros((64, 64), np.uint8), update="first")
     with pytest.raises(TypeError, match="settings must be an optistrain.Settings"):

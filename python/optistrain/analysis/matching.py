@@ -142,18 +142,19 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
         return _match(ref, cur, s, **geometry)[0]
     # prefilter = None: match unfiltered, measure the noise from IC-GN's ZNCC, and match again
     # with the prefilter where the noise dominates the speckle's gradients (analysis/noise.py).
-    field, noise = _match(ref, cur, s.replace(prefilter=0.0), **geometry)
+    field, noise = _match(ref, cur, s.replace(prefilter=0.0), warn=False, **geometry)
     if noise is not None and noise.noisy:
-        field = _match(ref, cur, s.replace(prefilter=AUTO_PREFILTER), **geometry)[0]
+        field = _match(ref, cur, s.replace(prefilter=AUTO_PREFILTER), warn=False, **geometry)[0]
     if noise is not None:
         field.settings.update(prefilter_auto=True, noise_sigma=noise.sigma, noise_ratio=noise.ratio,
                               noise_displacement=noise.displacement)
     return field
 
 
-def _match(ref, cur, s: Settings, *, roi, search_centres, calibration, client, tiles):
+def _match(ref, cur, s: Settings, *, roi, search_centres, calibration, client, tiles, warn: bool = True):
     """:func:`match` with a resolved prefilter: the Field, and the noise IC-GN measured (None
-    without refinement)."""
+    without refinement). `warn`: the RefinementWarning of a struggling IC-GN without prefilter
+    (not when the prefilter is chosen automatically: that choice answers it)."""
     m, threads = s.match, s.run.threads
     masks = (mask_of(ref), mask_of(cur))
     check_tiles(tiles, client)
@@ -219,7 +220,7 @@ def _match(ref, cur, s: Settings, *, roi, search_centres, calibration, client, t
         if s.refine.shape == "auto":
             raise_order_where_structured(ref, spline, centres, u, status, grad, iterations, zncc, rs, m.prefilter)
         extra = dict(gradient=grad, iterations=iterations, zncc=zncc)
-        if m.prefilter == 0:
+        if m.prefilter == 0 and warn:
             warn_if_refinement_struggles(iterations, status)
 
     if m.outliers is not None:
