@@ -22,7 +22,7 @@ __all__ = ["RETRYABLE", "ROUNDS", "retry_from_neighbours"]
 
 RETRYABLE = (int(core.Status.low_score), int(core.Status.search_edge), int(core.Status.refine_failed))
 VALID = (int(core.Status.ok), int(core.Status.replaced))
-ROUNDS = 3
+ROUNDS = 8
 MIN_NEIGHBOURS = 3
 
 
