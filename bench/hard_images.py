@@ -302,6 +302,7 @@ def main() -> None:
     args = parser.parse_args()
     methods = list(args.configs) + list(args.peers)
     t0 = time.perf_counter()
+    print("# Hard images and fine detail (issue 15)\n")
     print(f"`python bench/hard_images.py{' --quick' if args.quick else ''}` ({time.strftime('%Y-%m-%d')}); "
           "optistrain columns: " + "; ".join(f"{c} = {CONFIGS[c] or 'Settings.default()'}" for c in args.configs))
     print()

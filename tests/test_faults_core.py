@@ -174,7 +174,7 @@ def test_hot_pixel_affects_only_the_blocks_containing_it(pair, hot, where, norma
     brightness map, a statistic of every pixel but the hot one, differs from the clean image's in
     the 7th digit, which moves the sub-pixel fits by < 1e-4 px (measured 6e-5)."""
     ref, cur = pair
-    kw = dict(outliers=None, smooth=0, normalize=normalize)
+    kw = dict(outliers=None, smooth=0, normalize=normalize, refine=None)   # the CSM path (IC-GN: the next test)
     clean = optistrain.match(ref.astype(np.float32), cur.astype(np.float32), **kw)
     a, b = ref.astype(np.float32), cur.astype(np.float32)
     (a if where == "ref" else b)[70, 61] = hot
@@ -185,8 +185,8 @@ def test_hot_pixel_affects_only_the_blocks_containing_it(pair, hot, where, norma
     assert 4 <= touched.sum() <= 9 and (~f.valid).sum() <= touched.sum()
     np.testing.assert_array_equal(f.status[~touched], clean.status[~touched])
     np.testing.assert_allclose(f.u[~touched], clean.u[~touched], rtol=0, atol=1e-4 if normalize else 0)
-    # and the default pipeline (outlier replacement, smoothing) keeps the field usable
-    assert optistrain.match(a, b).valid.mean() >= clean.valid.mean() - touched.sum() / len(clean.valid)
+    # and the CSM pipeline (outlier replacement, smoothing) keeps the field usable (IC-GN's reach: the next test)
+    assert optistrain.match(a, b, refine=None).valid.mean() >= clean.valid.mean() - touched.sum() / len(clean.valid)
 
 
 @pytest.mark.parametrize("hot", [1e30, FLT_MAX])

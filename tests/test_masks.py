@@ -42,27 +42,27 @@ def test_masked_reference(pair):
     garbage = ref.astype(np.float64)
     garbage[mask] = np.nan                                  # what lies under the mask does not matter
     masked = np.ma.masked_array(garbage, mask)
-    f = optistrain.match(masked, cur, smooth=0, outliers=None)
+    f = optistrain.match(masked, cur, smooth=0, outliers=None, refine=None)   # the CSM path's masks
     expected = touching(mask, f.points, 16)
     np.testing.assert_array_equal(f.status == Status.outside, expected)
     assert 0 < expected.sum() < len(expected)
     keep = ~expected
-    plain = optistrain.match(ref, cur, smooth=0, outliers=None)
+    plain = optistrain.match(ref, cur, smooth=0, outliers=None, refine=None)
     truth = synthetic.truth(field, f.points[keep])
     assert rms(f.u[keep] - truth) <= 1.05 * rms(plain.u[keep] - truth)   # (normalize: over unmasked pixels)
     # Without the global grey-level map the other points are measured as without a mask (to the
     # rounding of the core's image-wide running sums, which the values under the mask enter).
-    same = dict(smooth=0, outliers=None, normalize=False, min_std=1.0)
+    same = dict(smooth=0, outliers=None, normalize=False, min_std=1.0, refine=None)
     np.testing.assert_allclose(optistrain.match(masked, cur, **same).u[keep], optistrain.match(ref, cur, **same).u[keep],
                                atol=1e-4)
 
 
 def test_masked_current_image(pair):
     ref, cur, field, mask = pair
-    plain = optistrain.match(ref, cur, smooth=0, outliers=None)
+    plain = optistrain.match(ref, cur, smooth=0, outliers=None, refine=None)   # the CSM path's masks
     hot = cur.astype(np.float64)
     hot[mask] = 1e9                                          # a reflection, masked by the camera software
-    f = optistrain.match(ref, np.ma.masked_array(hot, mask), smooth=0, outliers=None)
+    f = optistrain.match(ref, np.ma.masked_array(hot, mask), smooth=0, outliers=None, refine=None)
     out = f.status == Status.outside
     np.testing.assert_array_equal(out, touching(mask, f.points, 16, margin=16 + 2))  # the search region: +-16 px
     assert not f.valid[touching(mask, f.points + synthetic.truth(field, f.points), 16)].any()  # none measured there

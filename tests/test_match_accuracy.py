@@ -14,7 +14,9 @@ SHIFTS = np.linspace(0.0, 1.0, 11)
 
 
 def sweep_error(**options) -> np.ndarray:
-    """Errors of all valid points over a sub-pixel sweep (x shift s, y shift 0.3 s)."""
+    """Errors of all valid points over a sub-pixel sweep (x shift s, y shift 0.3 s), in the CSM mode
+    (``refine=None``, the README's "CSM mode" column) unless `options` say otherwise."""
+    options.setdefault("refine", None)
     errors = []
     for i, s in enumerate(SHIFTS):
         gain, offset = options.pop("gain", 1.0), options.pop("offset", 0.0)
@@ -101,7 +103,7 @@ def test_noise_increases_error_gracefully():
 def test_subpixel_options(shifted_pair, subpixel, fit_window, bound):
     ref, cur, field = shifted_pair
     f = optistrain.match(ref, cur, block=32, step=16, search=6, subpixel=subpixel, fit_window=fit_window,
-                         smooth=0 if subpixel == "none" else 0.5)
+                         smooth=0 if subpixel == "none" else 0.5, refine=None)   # the CSM's sub-pixel estimators
     err = f.u[f.valid] - synthetic.truth(field, f.points[f.valid])
     assert f.valid.mean() > 0.95
     assert rms(err) < bound

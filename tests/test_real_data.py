@@ -118,7 +118,7 @@ def test_dic_challenge_sample12_icgn_against_opencorr():
     cur = tifffile.imread(folder / "images" / "oht_cfrp_04.tiff").astype(np.float64)
     rows, cols = optistrain.grid.crop_to_points(ref.shape, pts, 33, 10)
     f = optistrain.match(ref[rows, cols], cur[rows, cols], block=33, step=10, search=16, refine="icgn",
-                         outliers=None, smooth=0)
+                         shape="affine", outliers=None, smooth=0)   # like for like: OpenCorr's is first order
     at = optistrain.grid.indices_of(f.points + [cols.start, rows.start], pts)
     ok = (d[:, 6] > 0.9) & f.valid[at]
     assert ok.sum() > 1100
@@ -143,3 +143,20 @@ def test_dic_challenge_star_quadratic_shape_resolves_short_periods():
         at = optistrain.grid.indices_of(f.points + [cols.start, rows.start], targets[targets[:, 0] < 600])
         response[shape] = f.u[at][f.valid[at], 1].mean() / 0.5
     assert response["quadratic"] > 0.93 and response["affine"] < 0.75
+
+
+def test_defaults_on_the_hard_dic_challenge_samples():
+    """The defaults choose the prefilter and smoothing from the measured noise (README, Defaults
+    chosen from the images; bench/hard_images.py pools all frames: Sample 2 0.1163 px, Sample 4
+    0.0504 px, both 100 % valid). Sample 2: the noise dominates the gradients (ratio > 1), so the
+    pair is prefiltered; Sample 4 (ratio ~0.3) is not, and both are smoothed."""
+    s2 = shared_data("dicc1_sample02")
+    ref = tifffile.imread(s2 / "trs2_b8_00.tif")
+    f = optistrain.match(ref, tifffile.imread(s2 / "trs2_b8_10.tif"), block=32, step=16, search=8)
+    assert f.settings["prefilter"] == 1.0 and f.settings["noise_ratio"] > 1.0 and f.settings["smooth"] == 0.5
+    assert f.valid.all() and rms(f.u - [0.5, -0.5]) < 0.175   # 1.5 x 0.1163
+    s4 = shared_data("dicc1_sample04")
+    ref4 = tifffile.imread(s4 / "Sample 4 Reference.tif")
+    g = optistrain.match(ref4, tifffile.imread(next(s4.glob("Sample4-005 *.tif"))), block=32, step=16, search=8)
+    assert g.settings["prefilter"] == 0.0 and g.settings["noise_ratio"] < 1.0 and g.settings["smooth"] == 0.5
+    assert g.valid.all() and rms(g.u - [0.5, 0.5]) < 0.0756   # 1.5 x 0.0504

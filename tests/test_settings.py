@@ -67,7 +67,10 @@ def test_presets_differ_exactly_where_the_paper_has_no_such_step():
     differ = {k for k in d if d[k] != p[k]}
     assert differ == {"normalize", "min_score", "min_std", "shift_iterations", "outlier_floor", "update", "predict",
                       "research", "strain_support", "refine", "refine_retry", "shape", "prefilter", "smooth"}
-    assert d["refine"] == "icgn" and d["shape"] == "auto" and d["prefilter"] is None and d["smooth"] is None
+    assert d["refine"] == "auto" and d["shape"] == "auto" and d["prefilter"] is None and d["smooth"] is None
+    assert Settings.default().for_entry("match")["refine"] == "icgn"
+    track = Settings.default().for_entry("track")
+    assert track["refine"] is None and track["smooth"] == 0.5 and track["prefilter"] == 0.0
     assert p["refine"] is None and p["prefilter"] == 0 and p["strategy"] == "full" and p["k"] == 0.2
     assert p["subpixel"] == "gaussian" and p["fit_window"] == 3 and p["outliers"] == "rms"
 

@@ -201,7 +201,7 @@ def test_pointwise_strain_from_the_icgn_shape_function():
     assert e.window == 1 and e.valid.mean() > 0.9
     assert abs(e.mean(e.exx) - 0.01) < 45e-6 and abs(e.mean(e.eyy) + 0.003) < 45e-6
     with pytest.raises(ValueError, match="refine"):
-        optistrain.strain(optistrain.match(ref, cur, block=32, step=16, search=8), method="shape")
+        optistrain.strain(optistrain.match(ref, cur, block=32, step=16, search=8, refine=None), method="shape")
 
 
 def test_strain_and_filters_do_not_depend_on_threads():

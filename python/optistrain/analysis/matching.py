@@ -136,7 +136,7 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
     :func:`optistrain.filters.replace_outliers`; ``prefilter`` is
     :func:`optistrain.analysis.images.prefilter`.
     """
-    s = match_settings(settings, options)
+    s = match_settings(settings, options).for_entry("match")
     geometry = dict(roi=roi, search_centres=search_centres, calibration=calibration, client=client, tiles=tiles)
     if s.match.prefilter is not None:
         return _match(ref, cur, s, **geometry)[0]

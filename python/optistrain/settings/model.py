@@ -98,9 +98,11 @@ class MatchSettings:
 class RefineSettings:
     """IC-GN sub-pixel refinement (inverse-compositional Gauss-Newton on the zero-normalised SSD)."""
 
-    refine: str | None = option("icgn", "sub-pixel refinement after the CSM match: none (the paper's method) or "
+    refine: str | None = option("auto", "sub-pixel refinement after the CSM match: none (the paper's method), "
                                 "'icgn' (IC-GN with a shape function; most accurate, and gives the pointwise strain "
-                                "of strain_method = 'shape')", "str", choices=(None, "icgn"))
+                                "of strain_method = 'shape'), or 'auto': 'icgn' in match() (measured best on every "
+                                "pair of bench/hard_images.py), none in track() (sequences not yet re-measured)",
+                                "str", choices=("auto", None, "icgn"))
     shape: str = option("auto", "IC-GN shape function: first order (6 parameters), second order (12), or 'auto': "
                         "affine, and quadratic in the subsets where an F-test finds the affine residual structured "
                         "(match only; track uses affine; optistrain.analysis.shape_choice)", "str",
@@ -238,7 +240,7 @@ class Settings:
 
     def _check_consistency(self) -> None:
         r, m, t, run = self.refine, self.match, self.track, self.run
-        if r.refine is None and r.shape == "quadratic":
+        if r.refine != "icgn" and r.shape == "quadratic":
             raise SettingsError(f"shape = {r.shape!r} only applies with refine = 'icgn'")
         if t.update == "displacement" and t.max_displacement is None:
             raise SettingsError("update = 'displacement' needs max_displacement (px, or mm with a scale)")
@@ -284,6 +286,20 @@ class Settings:
                              predict="previous", research=None, strain_support=0.0)
 
     # -- values resolved from the settings alone ---------------------------------------------------
+    def for_entry(self, entry: str) -> Settings:
+        """These settings with ``refine = "auto"`` resolved for `entry` ("match": IC-GN; "track":
+        none) and, for "track", ``smooth = None`` and ``prefilter = None`` resolved as before issue 15
+        (0.5 and 0: a sequence's noise is not measured)."""
+        out = self
+        if self.refine.refine == "auto":
+            out = out.replace(refine="icgn" if entry == "match" else None)
+        if entry == "track":
+            if out.match.prefilter is None:
+                out = out.replace(prefilter=0.0)
+            if out.match.smooth is None:
+                out = out.replace(smooth=0.5)
+        return out
+
     def smooth_sigma(self) -> float:
         """``smooth`` resolved without measuring the images (grid units): its value, or with
         ``smooth = None`` 0 when IC-GN refines (each subset already averages the field; smoothing on

@@ -59,9 +59,7 @@ def track_settings(settings: Settings | None, overrides: dict, where: str = "tra
     if s.match.strategy != "full":
         raise ValueError('strategy="propagate" is for image pairs; tracking searches around each point\'s '
                          'prediction (strategy="full")')
-    if s.match.prefilter is None:  # auto: measured per pair by match(); a sequence is not matched twice
-        s = s.replace(prefilter=0.0)
-    return s
+    return s.for_entry("track")   # refine, prefilter and smooth "auto": as before issue 15 for sequences
 
 
 def run_record(s: Settings, shape: tuple[int, int], roi: bool, scale: float | None) -> dict:
