@@ -288,8 +288,8 @@ class Settings:
     # -- values resolved from the settings alone ---------------------------------------------------
     def for_entry(self, entry: str) -> Settings:
         """These settings with ``refine = "auto"`` resolved for `entry` ("match": IC-GN; "track":
-        none) and, for "track", ``smooth = None`` and ``prefilter = None`` resolved as before issue 15
-        (0.5 and 0: a sequence's noise is not measured)."""
+        none) and, for "track", ``smooth = None``, ``prefilter = None`` and ``shape = "auto"`` resolved
+        as before issue 15 (0.5, 0 and affine: a sequence's noise is not measured)."""
         out = self
         if self.refine.refine == "auto":
             out = out.replace(refine="icgn" if entry == "match" else None)
@@ -298,6 +298,8 @@ class Settings:
                 out = out.replace(prefilter=0.0)
             if out.match.smooth is None:
                 out = out.replace(smooth=0.5)
+            if out.refine.shape == "auto":
+                out = out.replace(shape="affine")   # the per-subset choice is made by match() only
         return out
 
     def smooth_sigma(self) -> float:
