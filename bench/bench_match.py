@@ -66,6 +66,8 @@ class Estimate:
 
 
 def optistrain_method(**options):
+    options.setdefault("refine", None)  # the CSM search and its fits (IC-GN, match()'s default since issue 15: bench_refine.py)
+
     def run(ref, cur, threads):
         f = optistrain.match(ref, cur, block=BLOCK, step=STEP, search=SEARCH, threads=threads, **options)
         return Estimate(f.points, f.u, f.valid)

@@ -33,6 +33,7 @@ def case_errors(field, size, seeds, search, **options):
         ref, cur = synthetic.pair(size, field=field(seed) if callable(field) and not isinstance(
             field, synthetic.DisplacementField) else field, noise=1.0, seed=seed, gain=gain, offset=offset)
         fld = field(seed) if callable(field) and not isinstance(field, synthetic.DisplacementField) else field
+        options.setdefault("refine", None)   # a row is CSM unless it says refine="icgn" (match()'s default since issue 15)
         f = optistrain.match(ref, cur, block=32, step=16, search=search, outliers=None, smooth=0, **options)
         errs.append(f.u[f.valid] - synthetic.truth(fld, f.points[f.valid]))
     return np.concatenate(errs)
@@ -42,8 +43,8 @@ def accuracy():
     shifts = np.linspace(0.0, 1.0, 11)
     rows = []
     for name, opts in (("paper (CSM + Gaussian, shift_iterations=0)", dict(shift_iterations=0)),
-                       ("CSM + image-shift refinement (default)", {}),
-                       ("IC-GN affine", dict(refine="icgn")),
+                       ("CSM + image-shift refinement (CSM mode)", {}),
+                       ("IC-GN affine", dict(refine="icgn", shape="affine", refine_retry=False, prefilter=0.0)),
                        ("IC-GN quadratic", dict(refine="icgn", shape="quadratic"))):
         sweep = np.concatenate([case_errors(synthetic.Translation(s, 0.3 * s), (320, 320), [100 + i], 4, **opts)
                                 for i, s in enumerate(shifts)])
@@ -73,7 +74,7 @@ def speed(repeats):
         for strategy in ("full", "propagate"):
             t0, c0 = time.perf_counter(), time.process_time()
             f = optistrain.match(ref, cur, block=32, step=16, search=16, outliers=None, smooth=0,
-                                 shift_iterations=0, strategy=strategy)
+                                 shift_iterations=0, strategy=strategy, refine=None)   # the CSM seed
             t1, c1 = time.perf_counter(), time.process_time()
             spline = _core.BSplineImage(c32)
             t2 = time.perf_counter()
@@ -118,7 +119,8 @@ def cost_split(repeats=5):
     ref, cur = synthetic.pair((1024, 1024), field=fld, noise=1.0, seed=1)
     r32, spline = ref.astype(np.float32), _core.BSplineImage(cur.astype(np.float32))
     for block in (16, 32, 48):
-        f = optistrain.match(ref, cur, block=block, step=16, search=8, outliers=None, smooth=0, shift_iterations=0)
+        f = optistrain.match(ref, cur, block=block, step=16, search=8, outliers=None, smooth=0, shift_iterations=0,
+                             refine=None)   # the CSM seed only
         cost = {}
         for cap in (1, 3):
             s = refine_settings(block, min_std=f.settings["min_std"], threads=1, max_iterations=cap)

@@ -47,7 +47,8 @@ def render_frames(size, direction, seed):
 
 def errors(ref, cur, field, threads, options):
     """Error vectors (n, 2) at the valid points of one match."""
-    f = optistrain.match(ref, cur, block=BLOCK, step=STEP, search=SEARCH, threads=threads, **options)
+    f = optistrain.match(ref, cur, block=BLOCK, step=STEP, search=SEARCH, threads=threads,
+                         **{"refine": None, **options})   # the CSM estimators ("default" = the CSM mode's)
     return (f.u - synthetic.truth(field, f.points))[f.valid]
 
 

@@ -58,10 +58,10 @@ def main() -> None:
         if side * side <= 2e5:  # the matching itself: up to 2e5 points (a 1800^2 image)
             ref, cur = synthetic.pair(shape, field=synthetic.Translation(1.3, -0.4), noise=1.0, seed=1)
             roi = holes(shape)
-            f = optistrain.match(ref, cur, strategy="propagate", block=12, step=step, search=4, roi=roi)
+            f = optistrain.match(ref, cur, strategy="propagate", block=12, step=step, search=4, roi=roi, refine=None)
             row["n_match"] = len(f.u)
             row["propagate"] = best_of(lambda: optistrain.match(ref, cur, strategy="propagate", block=12, step=step,
-                                                                search=4, roi=roi), 2)
+                                                                search=4, roi=roi, refine=None), 2)
         rng = np.random.default_rng(0)
         d = rng.normal(size=(side * side, 2))
         yy, xx = np.mgrid[0:side, 0:side]
