@@ -137,12 +137,14 @@ def test_dic_challenge_star_quadratic_shape_resolves_short_periods():
     targets = np.array([[x, 250.0] for x in range(300, 620, 10)])   # p = 32 ... 55 px
     rows, cols = optistrain.grid.crop_to_points(ref.shape, targets, 21, 10)
     response = {}
-    for shape in ("affine", "quadratic"):
+    for shape in ("affine", "quadratic", "auto"):
         f = optistrain.match(ref[rows, cols], cur[rows, cols], block=21, step=10, search=3, refine="icgn",
                              shape=shape, outliers=None, smooth=0)
         at = optistrain.grid.indices_of(f.points + [cols.start, rows.start], targets[targets[:, 0] < 600])
         response[shape] = f.u[at][f.valid[at], 1].mean() / 0.5
     assert response["quadratic"] > 0.93 and response["affine"] < 0.75
+    # the default's F-test (per subset and per 5 x 5 region) finds the curvature and raises the order
+    assert response["auto"] > 0.9, response
 
 
 def test_defaults_on_the_hard_dic_challenge_samples():

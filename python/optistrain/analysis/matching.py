@@ -218,7 +218,8 @@ def _match(ref, cur, s: Settings, *, roi, search_centres, calibration, client, t
         if s.refine.refine_retry:
             retry_from_neighbours(ref, spline, centres, u, status, grad, iterations, zncc, grid_shape, rs)
         if s.refine.shape == "auto":
-            raise_order_where_structured(ref, spline, centres, u, status, grad, iterations, zncc, rs, m.prefilter)
+            raise_order_where_structured(ref, spline, centres, u, status, grad, iterations, zncc, rs, grid_shape,
+                                         m.prefilter)
         extra = dict(gradient=grad, iterations=iterations, zncc=zncc)
         if m.prefilter == 0 and warn:
             warn_if_refinement_struggles(iterations, status)
