@@ -39,6 +39,7 @@ Run from the repository root::
     python bench/hard_images.py --quick         # fewer frames (smoke run)
     python bench/hard_images.py --configs default "icgn affine" --rows sin Sample
     python bench/hard_images.py > bench/results/hard_images.md
+    python bench/hard_images.py --timing        # the defaults' cost on a 1024 x 1024 pair
 
 The table is printed (markdown); ``bench/results/hard_images.md`` keeps a run.
 """
@@ -292,6 +293,23 @@ def rows(quick: bool):
     return out
 
 
+def timing() -> None:
+    """Wall seconds (median of 3) of match() on a 1024 x 1024 pair (1 % strain plus a shift; block 32,
+    step 16, search 8): the CSM mode, affine IC-GN alone, and the defaults."""
+    field = synthetic.uniaxial(0.01, 0.3, center=(512.0, 512.0), translation=(1.3, -0.7))
+    ref, cur = synthetic.pair((1024, 1024), field, noise=1.0, seed=1)
+    configs = {"csm (refine=None)": dict(refine=None),
+               "icgn affine alone": dict(refine="icgn", shape="affine", refine_retry=False, prefilter=0.0, smooth=0.0),
+               "default": {}}
+    for label, kw in configs.items():
+        seconds = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            optistrain.match(ref, cur, block=32, step=16, search=8, **kw)
+            seconds.append(time.perf_counter() - t0)
+        print(f"{label}: {np.median(seconds):.3f} s wall (median of 3)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer frames per row (smoke run)")
@@ -299,7 +317,11 @@ def main() -> None:
                         choices=list(CONFIGS), help="optistrain configurations (columns)")
     parser.add_argument("--peers", nargs="*", default=list(PEERS), choices=list(PEERS))
     parser.add_argument("--rows", nargs="*", help="only the rows whose label starts with one of these")
+    parser.add_argument("--timing", action="store_true", help="only the cost of the defaults on a 1024^2 pair")
     args = parser.parse_args()
+    if args.timing:
+        timing()
+        return
     methods = list(args.configs) + list(args.peers)
     t0 = time.perf_counter()
     print("# Hard images and fine detail (issue 15)\n")

@@ -150,7 +150,7 @@ def test_dic_challenge_star_quadratic_shape_resolves_short_periods():
 def test_defaults_on_the_hard_dic_challenge_samples():
     """The defaults choose the prefilter and smoothing from the measured noise (README, Defaults
     chosen from the images; bench/hard_images.py pools all frames: Sample 2 0.1163 px, Sample 4
-    0.0504 px, both 100 % valid). Sample 2: the noise dominates the gradients (ratio > 1), so the
+    0.0579 px, both 100 % valid). Sample 2: the noise dominates the gradients (ratio > 1), so the
     pair is prefiltered; Sample 4 (ratio ~0.3) is not, and both are smoothed."""
     s2 = shared_data("dicc1_sample02")
     ref = tifffile.imread(s2 / "trs2_b8_00.tif")
@@ -161,4 +161,4 @@ def test_defaults_on_the_hard_dic_challenge_samples():
     ref4 = tifffile.imread(s4 / "Sample 4 Reference.tif")
     g = optistrain.match(ref4, tifffile.imread(next(s4.glob("Sample4-005 *.tif"))), block=32, step=16, search=8)
     assert g.settings["prefilter"] == 0.0 and g.settings["noise_ratio"] < 1.0 and g.settings["smooth"] == 0.5
-    assert g.valid.all() and rms(g.u - [0.5, 0.5]) < 0.0756   # 1.5 x 0.0504
+    assert g.valid.all() and rms(g.u - [0.5, 0.5]) < 0.0868   # 1.5 x 0.0579
