@@ -36,7 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["AUTO_PREFILTER", "AUTO_SMOOTH", "NOISY_DISPLACEMENT", "NOISY_RATIO", "NoiseEstimate", "box_means", "noise_estimate"]
+__all__ = ["AUTO_PREFILTER", "AUTO_SMOOTH", "NOISY_DISPLACEMENT", "NOISY_RATIO", "NoiseEstimate", "box_means",
+           "noise_estimate"]
 
 # q above which the noise dominates the gradients and the prefilter is applied (module docstring).
 NOISY_RATIO = 1.0

@@ -113,9 +113,9 @@ class RefineSettings:
                                  minimum=1, maximum=1000)
     min_zncc: float = option(0.5, "refined subsets whose ZNCC ends below this are refine_failed", "float",
                              minimum=-1.0, maximum=1.0)
-    refine_retry: bool = option(True, "second IC-GN try for the points refused (low_score, search_edge, refine_failed), "
-                         "started from the median of their valid neighbours' solution; kept where it converges "
-                         "(match only; optistrain.analysis.recovery)", "bool")
+    refine_retry: bool = option(True, "second IC-GN try for the points refused (low_score, search_edge, "
+                                "refine_failed), started from the median of their valid neighbours' solution; kept "
+                                "where it converges (match only; optistrain.analysis.recovery)", "bool")
 
 
 @dataclass(frozen=True)
@@ -281,7 +281,8 @@ class Settings:
           non-collinear valid neighbours give a strain).
         """
         return cls().replace(normalize=False, min_score=-1.0, min_std=0.0, shift_iterations=0, refine=None,
-                             prefilter=0.0, refine_retry=False, shape="affine", outliers="rms", outlier_factor=0.5, outlier_floor=0.0, smooth=0.5,
+                             prefilter=0.0, refine_retry=False, shape="affine", outliers="rms", outlier_factor=0.5,
+                             outlier_floor=0.0, smooth=0.5,
                              strategy="full", subpixel="gaussian", fit_window=3, k=0.2, update="every", every=10,
                              predict="previous", research=None, strain_support=0.0)
 
