@@ -63,7 +63,13 @@ class Track:
     complete : bool
         False for a run that stopped before the end of its sequence (interrupted, or an error).
     timing : dict
-        Seconds spent reading frames, matching and writing the results file (this process only), and
+        Wall seconds of this process, summed over its frames: ``"read"`` (reading and preparing
+        frames: decoding, float32, undistortion, prefilter; locally this runs one frame ahead in a
+        background thread, overlapping the matching), ``"read_wait"`` (the part of it the tracking
+        loop waited for), ``"match"`` (CSM matching, the re-search included; on a cluster the wait
+        for the tiles, IC-GN included), ``"refine"`` (IC-GN), ``"post"`` (outliers, smoothing,
+        filling, base decisions, quality) and ``"write"`` (the results file); ``"frames"``: the same
+        split per frame, a (frames, 5) array with columns read, match, refine, post, write; and
         ``"researched"``: the number of points the re-search of lost points measured again (summed
         over its rounds and the frames of this process; 0 when nothing was lost).
     gradient : (T, n, 2, 2) float64 or None

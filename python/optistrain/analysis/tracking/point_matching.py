@@ -7,6 +7,7 @@ filling lost points, base-image decisions) around it.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,13 +58,15 @@ class PointRequest:
 @dataclass
 class PointResult:
     """Per-point results: displacement since the base (px), CSM score, status, and with IC-GN the
-    gradient since the base and whether each point converged."""
+    gradient since the base and whether each point converged; `refine_seconds`: the wall time of
+    the IC-GN part (0 without it; where it was measured, e.g. not a cluster's joined tiles)."""
 
     d: np.ndarray
     score: np.ndarray
     status: np.ndarray
     gradient: np.ndarray | None = None
     refined: np.ndarray | None = None
+    refine_seconds: float = 0.0
 
 
 def measure_points(base_image: np.ndarray, image: np.ndarray, request: PointRequest,
@@ -88,6 +91,7 @@ def measure_points(base_image: np.ndarray, image: np.ndarray, request: PointRequ
         status[hit & (status != int(Status.outside))] = int(Status.outside)
     if refine_settings is None:
         return PointResult(d, score, status)
+    clock = time.perf_counter()
     gradient, _, _, _ = refine_icgn(base_image, image if spline is None else spline, request.centres, d, status,
                                     refine_settings, gradient=request.seed_gradient)
-    return PointResult(d, score, status, gradient, status == int(Status.ok))
+    return PointResult(d, score, status, gradient, status == int(Status.ok), time.perf_counter() - clock)

@@ -23,6 +23,7 @@ with it what remains is second order plus the finite-difference noise (measured 
 from __future__ import annotations
 
 import time
+from array import array
 from collections.abc import Callable
 
 import numpy as np
@@ -32,6 +33,7 @@ from ...data.track_result import Track
 from ...io import results_file as results
 from ...io.frames import FrameError, frame_digest, read_frames
 from ...io.hdf5 import ResultsFileError, ResultsWriteError
+from ...io.read_ahead import ReadAhead
 from ...native import match_struct
 from ...settings import SEARCH_TRACK, Settings, with_overrides
 from ...settings.docs import options_section
@@ -47,6 +49,10 @@ from .base_update import policy_for
 from .tracker import Tracker
 
 __all__ = ["TRACK_SECTIONS", "track", "track_settings"]
+
+# Read the next frame in a background thread while this one is matched (False: in turn, as
+# bench/bench_track.py compares; the results are the same bit for bit).
+READ_AHEAD = True
 
 # The options track() takes: matching, refinement and tracking, and the thread count.
 TRACK_SECTIONS = ("match", "refine", "track")
@@ -213,7 +219,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         frame = filled(frame, what)
         return prepare_frame(frame, calibration, m.prefilter, what), prepare_mask(mask, calibration, m.prefilter)
 
-    timing = {"read": 0.0, "match": 0.0, "write": 0.0, "researched": 0}
+    timing = new_timing()
     cluster = None
     if client is not None:  # frames become references to images the workers read or were sent
         cluster = ClusterFrames(client, frames, pattern, source, calibration, m.prefilter, tiles=tiles, timing=timing)
@@ -240,6 +246,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         if first is None:
             raise ValueError("the sequence has no frames")
         _, name0, stamp0, frame0 = first
+        del first
         digest0 = digest(0, frame0)
         image0, mask0 = prepare(frame0, f"frame 0 ({name0})")
         shape = image0.shape
@@ -276,7 +283,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         if base_image.shape != shape:
             raise FrameError(base_index, previous.names[base_index],
                              f"shape {base_image.shape} differs from the stored run's {shape}")
-    timing["read"] += time.perf_counter() - clock
+    read0 = time.perf_counter() - clock  # frame 0 (or the resumed run's base) read and prepared
     roi = as_roi(roi, shape)
     refining = s.refine.refine is not None
     core_settings = match_struct(m, block=block, search=search, min_std=0.0, threads=threads,
@@ -296,6 +303,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
 
     def build(complete: bool) -> Track:
         timing["researched"] = tracker.researched
+        timing["frames"] = np.frombuffer(frame_seconds, dtype=np.float64).reshape(-1, len(FRAME_SPLIT)).copy()
         if writer is not None:
             result = writer.track(complete)
             result.timing = dict(timing)
@@ -310,7 +318,10 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
                      scale=scale, version=__version__, complete=complete, timing=dict(timing),
                      gradient=np.array(store["gradient"]).reshape(-1, n, 2, 2) if refining else None)
 
-    def emit(t, name, stamp, u, score, status, base_index, updated, gradient):
+    def emit(t, name, stamp, u, score, status, base_index, updated, gradient, read_s):
+        split = dict(tracker.seconds, read=read_s, write=0.0)
+        for key in ("match", "refine", "post"):
+            timing[key] += split[key]
         if keep:
             for key, value in (("u", u), ("score", score), ("status", status), ("base", base_index),
                                ("updated", updated), ("names", name), ("timestamps", stamp), ("gradient", gradient)):
@@ -318,7 +329,9 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         if writer is not None:
             clock = time.perf_counter()
             writer.append(u, score, status, base_index, updated, name, stamp, gradient)
-            timing["write"] += time.perf_counter() - clock
+            split["write"] = time.perf_counter() - clock
+            timing["write"] += split["write"]
+        frame_seconds.extend(split[key] for key in FRAME_SPLIT)
         if callback is not None:
             # copies: what the callback does to its field cannot reach the tracker's state
             f = Field(points=points, u=u.copy(), score=score.copy(), status=status.copy(), grid_shape=grid_shape,
@@ -348,53 +361,67 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         except (OSError, ValueError):
             return None
 
-    bar = None
+    frame_seconds = array("d")  # the per-frame split, FRAME_SPLIT values a frame (8 bytes each)
+
+    def next_frame():
+        """The next frame to match, prepared: (index, name, stamp, image, mask, seconds); None at the
+        end. Runs in the read-ahead thread (locally) while the previous frame is matched."""
+        clock = time.perf_counter()
+        while True:
+            item = next(iterator, None)
+            if item is None:
+                return None
+            index, name, stamp, frame = item
+            if index >= first_index:
+                break
+        if frame.shape != tuple(shape):
+            raise FrameError(index, name, f"shape {frame.shape} differs from the sequence's {tuple(shape)}")
+        image, mask = prepare(frame, f"frame {index} ({name})")
+        return index, name, stamp, image, mask, time.perf_counter() - clock
+
+    first_index = 1 if previous is None else start
+    bar = reader = None
     try:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=length, initial=start, unit="frame", disable=not progress, desc="track")
+        # Locally the next frame is read and prepared while this one is matched (one frame ahead:
+        # memory stays flat); a cluster's workers read ahead themselves (frame_cache.prefetch).
+        reader = ReadAhead(next_frame, background=READ_AHEAD and cluster is None)
+        timing["read"] += read0
         if previous is None:
-            clock = time.perf_counter()
             u, score, status, upd, grad = tracker.first_frame(image0, mask0)
-            timing["match"] += time.perf_counter() - clock
-            keep_going = emit(0, name0, stamp0, u, score, status, 0, upd, grad)
+            del image0, mask0, frame0  # the tracker holds frame 0 as its base
+            keep_going = emit(0, name0, stamp0, u, score, status, 0, upd, grad, read0)
             bar.update(1)
             start = 1
         else:
             keep_going = True
             tracker.restore(previous, base_index, base_image, base_mask)
+            del base_image, base_mask
         complete = True
         t = start
         if keep_going:
             while True:
-                clock = time.perf_counter()
                 try:
-                    item = next(iterator, None)
+                    item = reader.next()
                 except FrameError as err:
                     err.track = build(False)
                     raise
                 if item is None:
                     break
-                index, name, stamp, frame = item
-                if index < start:
-                    continue
-                if frame.shape != tuple(shape):
-                    err = FrameError(index, name, f"shape {frame.shape} differs from the sequence's {tuple(shape)}")
-                    err.track = build(False)
-                    raise err
-                image, mask = prepare(frame, f"frame {index} ({name})")
-                timing["read"] += time.perf_counter() - clock
-                clock = time.perf_counter()
+                index, name, stamp, image, mask, read_s = item
+                timing["read"] += read_s
                 base_index = tracker.state.base_index
                 try:
                     u, score, status, upd, grad = tracker.step(index, image, mask)
                 except FrameError as err:  # a frame a cluster worker could not read
                     err.track = build(False)
                     raise
-                timing["match"] += time.perf_counter() - clock
+                del item, image, mask  # the tracker holds what it keeps (a new base)
                 bar.update(1)
                 t = index + 1
-                if not emit(index, name, stamp, u, score, status, base_index, upd, grad):
+                if not emit(index, name, stamp, u, score, status, base_index, upd, grad, read_s):
                     complete = length is not None and t >= length
                     break
         else:
@@ -408,12 +435,25 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         err.track = stored_so_far()
         raise
     finally:
+        if reader is not None:
+            reader.close()
+            timing["read_wait"] = reader.waited
         if bar is not None:
             bar.close()
         if writer is not None:
             writer.close()
         if cluster is not None:
             cluster.close()
+
+
+# The per-frame time split of Track.timing["frames"], in this column order.
+FRAME_SPLIT = ("read", "match", "refine", "post", "write")
+
+
+def new_timing() -> dict:
+    """Track.timing before the first frame (its keys are documented on :class:`~optistrain.Track`)."""
+    return {"read": 0.0, "read_wait": 0.0, "match": 0.0, "refine": 0.0, "post": 0.0, "write": 0.0, "researched": 0,
+            "frames": np.zeros((0, len(FRAME_SPLIT)))}
 
 
 def _stored_run(out) -> Track:

@@ -9,6 +9,7 @@ decides whether frame t becomes the next base. Everything the next frame depends
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,6 +74,10 @@ class Tracker:
         self.active_u8 = None if active.all() else active.astype(np.uint8)
         self.state: TrackerState | None = None
         self.researched = 0  # points measured again by the re-search of lost points, all frames
+        # Wall seconds of the last frame: CSM matching (with the re-search), IC-GN, and the rest of
+        # step() (outliers, smoothing, filling, fraction, gradients, base decision, a new base's
+        # texture threshold). On a cluster "match" is the wait for the tiles, IC-GN included.
+        self.seconds = {"match": 0.0, "refine": 0.0, "post": 0.0}
 
     # -- base images --------------------------------------------------------------------------
     def set_base(self, index: int, image: np.ndarray, u: np.ndarray, u_prev2: np.ndarray | None,
@@ -94,24 +99,42 @@ class Tracker:
 
     def first_frame(self, image: np.ndarray, mask: np.ndarray | None = None):
         """Frame 0: its own base; statuses from matching it against itself, u = 0 exactly."""
+        clock = time.perf_counter()
+        self.seconds = {"match": 0.0, "refine": 0.0, "post": 0.0}
         n = len(self.points)
         zero = np.zeros((n, 2))
         self.set_base(0, image, zero, None, gradient=np.zeros((n, 2, 2)) if self.refine is not None else None,
                       mask=mask)
         self.settings.min_std = self.state.min_std
         self.settings.gain, self.settings.offset = 1.0, 0.0
-        first = self.measure(image, image, PointRequest(self.state.centres, None, self.state.base_active), self.settings,
-                             None)
+        first = self._measure(image, image, PointRequest(self.state.centres, None, self.state.base_active),
+                              self.settings, None)
         score, status = first.score, first.status
         status = np.where(np.isin(status, (int(Status.low_texture), int(Status.outside))), status,
                           np.uint8(Status.ok)).astype(np.uint8)
         self.state.status_prev = status
+        self.seconds["post"] = time.perf_counter() - clock - self.seconds["match"]
         return zero, score, status, False, self.state.base_gradient
+
+    def _measure(self, base_image, image, request, settings, refine):
+        """``self.measure``, its time added to ``seconds`` (its IC-GN part under "refine")."""
+        clock = time.perf_counter()
+        result = self.measure(base_image, image, request, settings, refine)
+        self.seconds["match"] += time.perf_counter() - clock - result.refine_seconds
+        self.seconds["refine"] += result.refine_seconds
+        return result
 
     def step(self, t: int, image: np.ndarray, mask: np.ndarray | None = None):
         """Match frame t (`mask`: its masked pixels, or None); returns (u, score, status, updated,
         gradient) and advances the state (gradient: the total IC-GN gradient, None without
-        refinement)."""
+        refinement). ``seconds`` then holds the frame's time split."""
+        clock = time.perf_counter()
+        self.seconds = {"match": 0.0, "refine": 0.0, "post": 0.0}
+        out = self._step(t, image, mask)
+        self.seconds["post"] = time.perf_counter() - clock - self.seconds["match"] - self.seconds["refine"]
+        return out
+
+    def _step(self, t: int, image: np.ndarray, mask: np.ndarray | None):
         st, m = self.state, self.s.match
         pred = st.u_prev.copy()
         if self.s.track.predict == "velocity" and st.u_prev2 is not None:
@@ -127,9 +150,9 @@ class Tracker:
             seed = self.seed_gradient()
         request = PointRequest(st.centres, search_centres, st.base_active, seed, frame_mask=mask, block=self.block,
                                normalize=m.normalize, roi=usable_pixels(self.roi, st.base_mask, mask))
-        result = self.measure(st.base_image, image, request, s, self.refine)
+        result = self._measure(st.base_image, image, request, s, self.refine)
         if self.s.track.research is not None:
-            self.researched += research(self.measure, st.base_image, image, request, result, s, self.refine,
+            self.researched += research(self._measure, st.base_image, image, request, result, s, self.refine,
                                         grid_shape=self.grid_shape, d_pred=d_pred, mode=self.s.track.research,
                                         max_search=self.s.track.max_search, widen=is_valid(st.status_prev))
         d, score, status, grad_b, refined = result.d, result.score, result.status, result.gradient, result.refined
