@@ -12,6 +12,7 @@ add_library(optistrain_core STATIC
   src/filter/fill.cpp
   src/strain/gradient.cpp
   src/strain/measures.cpp
+  src/strain/nearest_point.cpp
   src/refine/bspline.cpp
   src/refine/icgn.cpp
 )

@@ -117,3 +117,51 @@ def test_extensometer_within_20_microstrain_with_icgn(strain_value):
         f = optistrain.match(ref, cur, block=32, step=16, search=8, refine="icgn")
         e = optistrain.extensometer(f, a=(155.5, 255.5), b=(355.5, 255.5), line=80.0, window=7)
         assert abs(e - strain_value) * 1e6 <= 20.0, (seed, e)
+
+
+def _reference_plane(points, u, valid, grid_shape, window, query):
+    """Brute force: the grid point nearest to each query (lowest index among equals), then a
+    least-squares plane over the valid points of its window, valid only inside their bounding box."""
+    rows, cols = grid_shape
+    h = window // 2
+    out, ok = np.zeros((len(query), 2)), np.zeros(len(query), bool)
+    for q, x in enumerate(query):
+        k = int(np.argmin(np.sum((points - x) ** 2, axis=1)))
+        r, c = divmod(k, cols)
+        box = np.zeros(grid_shape, bool)
+        box[max(0, r - h): r + h + 1, max(0, c - h): c + h + 1] = True
+        use = box.ravel() & valid
+        d = points[use] - x
+        if use.sum() < 3 or (d.min(axis=0) > 0).any() or (d.max(axis=0) < 0).any():
+            continue
+        coef = np.linalg.lstsq(np.column_stack([np.ones(use.sum()), d]), u[use], rcond=None)[0]
+        out[q], ok[q] = coef[0], True
+    return out, ok
+
+
+def test_interpolation_uses_the_nearest_grid_point():
+    """The bucket-grid nearest-point search picks the same grid point as a scan of all points
+    (ties included: queries half-way between grid points), on a jittered grid with holes, for
+    queries inside, on and far outside the grid: a quadratic field makes the plane fit's value depend
+    on which window is used."""
+    from optistrain.native import core
+
+    rng = np.random.default_rng(5)
+    rows, cols, step = 23, 31, 7.0
+    yy, xx = np.mgrid[0:rows, 0:cols]
+    points = np.column_stack([xx.ravel() * step, yy.ravel() * step]).astype(np.float64)
+    points[::3] += rng.uniform(-2.0, 2.0, size=points[::3].shape)  # not a regular grid everywhere
+    u = np.column_stack([1e-3 * points[:, 0] ** 2, 2e-3 * points[:, 0] * points[:, 1]])
+    valid = rng.random(len(points)) > 0.15
+    query = np.concatenate([rng.uniform(-20.0, cols * step + 20.0, size=(300, 2)),
+                            np.array([[3.5 * step, 4.0 * step], [7.0 * step, 2.5 * step], [-1e6, 5.0],
+                                      [1e6, 1e6], [10.5 * step, 11.5 * step]])])
+    want, want_ok = _reference_plane(points, u, valid, (rows, cols), 5, query)
+    got, ok = core.interpolate_displacement(points, np.ascontiguousarray(u), valid.astype(np.uint8), rows, cols, 5,
+                                            query, 1, 2)
+    assert np.array_equal(ok.astype(bool), want_ok)
+    assert want_ok.sum() > 120
+    np.testing.assert_allclose(got[want_ok], want[want_ok], rtol=0, atol=1e-9)
+    nan = core.interpolate_displacement(points, np.ascontiguousarray(u), valid.astype(np.uint8), rows, cols, 5,
+                                        np.array([[np.nan, 1.0]]), 1, 1)[1]
+    assert nan[0] == 0

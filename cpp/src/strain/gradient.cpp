@@ -5,6 +5,7 @@
 // so the normal equations are well conditioned in pixels or millimetres alike.
 #include "optistrain/strain/gradient.hpp"
 
+#include "strain/nearest_point.hpp"
 #include "threads.hpp"
 
 #include <Eigen/Dense>
@@ -143,16 +144,11 @@ void interpolate_fit(const double* points, const double* u, const std::uint8_t* 
                      int window, int order, const double* query, int nq, double* out, std::uint8_t* out_valid,
                      int threads) {
   const int h = window / 2;
-  const std::size_t n = static_cast<std::size_t>(rows) * cols;
+  const NearestPoint nearest(points, static_cast<std::size_t>(rows) * cols);  // O(n), then O(1) a query
 #pragma omp parallel for schedule(static) num_threads(thread_count(threads))
   for (int q = 0; q < nq; ++q) {
     const Eigen::Vector2d X(query[2 * q], query[2 * q + 1]);
-    std::size_t best = 0;
-    double best_d = std::numeric_limits<double>::infinity();
-    for (std::size_t k = 0; k < n; ++k) {
-      const double d = (Eigen::Vector2d(points[2 * k], points[2 * k + 1]) - X).squaredNorm();
-      if (d < best_d) best_d = d, best = k;
-    }
+    const std::size_t best = nearest.find(X.x(), X.y());
     const int r = static_cast<int>(best / cols), c = static_cast<int>(best % cols);
     PlaneFit fit;
     const int r0 = std::max(0, r - h), r1 = std::min(rows - 1, r + h);
