@@ -85,7 +85,9 @@ def test_time_split(frames, monkeypatch):
     assert (split >= 0).all() and (split[1:, 1] > 0).all() and (split[1:, 2] > 0).all()  # match, refine
     for k, key in enumerate(sequence.FRAME_SPLIT):
         assert t.timing[key] == pytest.approx(split[:, k].sum())
-    assert 0 <= t.timing["read_wait"]
+    assert t.timing["read_wait"] > 0
+    inline = run(images, False, monkeypatch)  # no thread: the loop waits for every read, frame 0 aside
+    assert inline.timing["read_wait"] >= inline.timing["frames"][1:, 0].sum()
     plain = run(images, True, monkeypatch)
     assert (plain.timing["frames"][:, 2] == 0).all() and plain.timing["refine"] == 0
 
@@ -105,3 +107,35 @@ def test_read_ahead_order_and_errors():
             with pytest.raises(ValueError, match="three"):
                 reader.next()
             assert reader.next() is None
+
+
+def test_reused_frame_buffers_change_nothing(frames, monkeypatch):
+    """uint8 frames go through the reused float32 buffers, the same frames given as float32 do not:
+    same results (and the buffers' pixels are exact)."""
+    images, _ = frames
+    eight = [np.clip(np.rint(im), 0, 255).astype(np.uint8) for im in images]
+    a = run(eight, True, monkeypatch, refine="icgn", update=3)  # base updates: a kept buffer must stay intact
+    b = run([im.astype(np.float32) for im in eight], True, monkeypatch, refine="icgn", update=3)
+    assert a.updated.sum() >= 2
+    for name in ("u", "score", "status", "base", "gradient"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+def test_a_held_frame_buffer_is_never_reused():
+    from optistrain.analysis.tracking.frame_buffers import FrameBuffers
+
+    pool = FrameBuffers((3, 4), capacity=2)
+    frame = np.arange(12, dtype=np.uint16).reshape(3, 4) * 1000
+    a, b, c = (pool.converted(frame + k) for k in range(3))  # all held: three arrays (the third not kept)
+    assert len({id(a), id(b), id(c)}) == 3
+    assert np.array_equal(c, (frame + 2).astype(np.float32))
+    id_a, id_b = id(a), id(b)
+    del b
+    d = pool.converted(frame + 5)
+    assert id(d) == id_b and np.array_equal(d, (frame + 5).astype(np.float32))  # free: reused
+    view = a[1:]
+    del a
+    e = pool.converted(frame + 7)
+    assert id(e) != id_a  # a view still holds the first buffer
+    assert np.array_equal(view, (frame[1:]).astype(np.float32))
+    assert not pool.accepts(frame.astype(np.float32)) and not pool.accepts(frame[:2])

@@ -46,6 +46,7 @@ from ..masks import filled, mask_of, prepare_mask
 from ..matching import resolved_geometry, settings_record
 from ..refinement import refine_struct_for
 from .base_update import policy_for
+from .frame_buffers import FrameBuffers
 from .tracker import Tracker
 
 __all__ = ["TRACK_SECTIONS", "track", "track_settings"]
@@ -213,9 +214,17 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         return frame_digest(original.read(index)) if original.seekable else None
     length = source.length()
 
+    buffers = None  # float32 buffers reused across frames (frame_buffers.py), made at the first frame
+
     def prepare(frame, what: str) -> tuple[np.ndarray, np.ndarray | None]:
         """The frame as the core matches it, and its masked pixels (None: none)."""
+        nonlocal buffers
         mask = mask_of(frame)
+        if mask is None and calibration is None and m.prefilter == 0:  # then float32 is all of prepare_frame
+            if buffers is None:
+                buffers = FrameBuffers(np.shape(frame))
+            if buffers.accepts(frame):
+                return buffers.converted(frame), None
         frame = filled(frame, what)
         return prepare_frame(frame, calibration, m.prefilter, what), prepare_mask(mask, calibration, m.prefilter)
 
@@ -303,6 +312,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
 
     def build(complete: bool) -> Track:
         timing["researched"] = tracker.researched
+        timing["read_wait"] = 0.0 if reader is None else reader.waited
         timing["frames"] = np.frombuffer(frame_seconds, dtype=np.float64).reshape(-1, len(FRAME_SPLIT)).copy()
         if writer is not None:
             result = writer.track(complete)
@@ -437,7 +447,6 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     finally:
         if reader is not None:
             reader.close()
-            timing["read_wait"] = reader.waited
         if bar is not None:
             bar.close()
         if writer is not None:
