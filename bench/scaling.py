@@ -5,7 +5,11 @@
   invalid (a disc and a band cut out: re-seeding happens in every region no wave reaches);
 * the tracker's lost-point filling (``fill_lost``) with 40 % of the points lost in big holes;
 * a rectangular region of interest turned into a mask (``roi_mask``) for the frame size of each row;
-* the strain field (plane fits over 5 x 5 windows).
+* the strain field (plane fits over 5 x 5 windows);
+* the displacement at as many query points as grid points (``interpolate_displacement``: the plane
+  fit around the grid point nearest to each query, found through a bucket grid), as gauges and
+  ``optistrain.strain`` at arbitrary points use it; a scan of all points per query would make this
+  column grow with the number of points.
 
 Run ``python bench/scaling.py [--max 1e6]``; it writes bench/results/scaling.md.
 """
@@ -24,6 +28,7 @@ import optistrain
 from optistrain import synthetic
 from optistrain.analysis.tracking.fill import fill_lost
 from optistrain.app.run import roi_mask
+from optistrain.native import core
 
 OUT = Path(__file__).parent / "results" / "scaling.md"
 
@@ -72,21 +77,25 @@ def main() -> None:
         field = type("F", (), {})()
         field.points, field.u, field.valid, field.grid_shape = pts, d * 0.01, valid, (side, side)
         row["strain"] = best_of(lambda: optistrain.strain(field))
+        query = pts + rng.uniform(-2.0, 2.0, size=pts.shape)  # one query near each grid point, in grid order
+        valid8 = valid.astype(np.uint8)
+        row["interpolate"] = best_of(lambda: core.interpolate_displacement(pts, d, valid8, side, side, 5, query, 1, 2))
         rows.append(row)
         print(row, flush=True)
         n *= 10
     lines = [f"# Work against the number of points (`python bench/scaling.py`, {datetime.date.today()}, "
              f"load {os.getloadavg()[0]:.1f}, 2 threads)", "",
              "Best of 3 (propagate: 2) wall times; µs per point in brackets. A flat µs-per-point column is linear work.",
-             "", "| points | propagate (with holes) | fill_lost (35 % lost) | roi_mask (rectangle) | strain (5x5 fits) |",
-             "|---|---|---|---|---|"]
+             "", "| points | propagate (with holes) | fill_lost (35 % lost) | roi_mask (rectangle) | strain (5x5 fits) | "
+             "interpolate (n queries, 5x5 plane fits) |", "|---|---|---|---|---|---|"]
     for r in rows:
         def cell(key, n=r["n"]):
             if key not in r:
                 return "—"
             count = r.get("n_match", n) if key == "propagate" else n
             return f"{r[key] * 1e3:.1f} ms ({r[key] * 1e6 / count:.2f})"
-        lines.append(f"| {r['n']:,} | {cell('propagate')} | {cell('fill_lost')} | {cell('roi_mask')} | {cell('strain')} |")
+        lines.append(f"| {r['n']:,} | {cell('propagate')} | {cell('fill_lost')} | {cell('roi_mask')} | {cell('strain')} | "
+                     f"{cell('interpolate')} |")
     OUT.write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n".join(lines))
 

@@ -10,6 +10,7 @@ import tifffile
 import optistrain
 from optistrain import FrameError, synthetic
 from optistrain.analysis.tracking import sequence
+from optistrain.analysis.tracking.frame_buffers import FrameBuffers
 from optistrain.io.read_ahead import ReadAhead
 
 SHAPE = (160, 192)
@@ -122,8 +123,6 @@ def test_reused_frame_buffers_change_nothing(frames, monkeypatch):
 
 
 def test_a_held_frame_buffer_is_never_reused():
-    from optistrain.analysis.tracking.frame_buffers import FrameBuffers
-
     pool = FrameBuffers((3, 4), capacity=2)
     frame = np.arange(12, dtype=np.uint16).reshape(3, 4) * 1000
     a, b, c = (pool.converted(frame + k) for k in range(3))  # all held: three arrays (the third not kept)
