@@ -143,7 +143,7 @@ def pipeline(folder: Path, frames: int, repeats: int) -> list[str]:
     with tifffile.TiffWriter(stack) as tif:
         for frame in rendered_frames((4000, 6000), list(range(frames))):
             tif.write(frame)
-    lines = [f"{frames} frames of 6000 x 4000 px (8-bit TIFF stack, rigid motion 1 px/frame), default settings, "
+    lines = [f"Run {time.strftime('%Y-%m-%d %H:%M')}: {frames} frames of 6000 x 4000 px (8-bit TIFF stack, rigid motion 1 px/frame), default settings, "
              f"results to HDF5; medians of {repeats} runs, taken in turn. Split: median seconds per frame over "
              "frames 1.. of `Track.timing[\"frames\"]`; *read* runs in the read-ahead thread (overlapping the "
              "matching) when read-ahead is on, *wait* is the part the loop waited for. Load before: "
@@ -181,7 +181,7 @@ def pipeline(folder: Path, frames: int, repeats: int) -> list[str]:
 def memory(folder: Path, frames: int) -> list[str]:
     """VmRSS / VmHWM after frames 10 and `frames` of a long run (files repeating 3 rendered frames):
     CSM on 2048 x 2048 frames, IC-GN on 1024 x 1024 ones (its frames take longer)."""
-    lines = [f"{frames} frames (a folder of files repeating 3 rendered frames, rigid shifts 0 1 2 1 0 ... px), "
+    lines = [f"Run {time.strftime('%Y-%m-%d %H:%M')}: {frames} frames (a folder of files repeating 3 rendered frames, rigid shifts 0 1 2 1 0 ... px), "
              "default settings, results to HDF5, read-ahead on; memory of the whole process (MiB), the peak "
              "(VmHWM) reset before each run (`/proc/self/clear_refs`). Load before: " f"`{uptime()}`.", "",
              "| frame | refine | points | VmRSS after frame 10 | after frame {0} | growth | VmHWM after frame 10 | "
@@ -209,8 +209,9 @@ def memory(folder: Path, frames: int) -> list[str]:
     return lines + ["", f"Load after: `{uptime()}`.", ""]
 
 
-def merged(path: Path, text: str) -> str:
-    """`text`'s sections ("## " headings) in place of the same sections of the file at `path`."""
+def merged(path: Path, text: str, partial: bool) -> str:
+    """`text`'s sections ("## " headings) in place of the same sections of the file at `path`; with
+    `partial` (some sections run) the file keeps its heading (machine and date of its full run)."""
     if not path.exists():
         return text
 
@@ -221,7 +222,7 @@ def merged(path: Path, text: str) -> str:
     new_head, new = sections(text)
     keys = list(old) + [k for k in new if k not in old]
     body = [new.get(k, old.get(k)).rstrip("\n") + "\n" for k in keys]
-    return new_head.rstrip("\n") + "\n\n" + "\n".join(body)
+    return (old_head if partial else new_head).rstrip("\n") + "\n\n" + "\n".join(body)
 
 
 def main() -> None:
@@ -267,7 +268,7 @@ def main() -> None:
     text = "\n".join(lines) + "\n"
     if not args.quick:
         path = Path(__file__).with_name("results").joinpath("track.md")
-        path.write_text(merged(path, text))
+        path.write_text(merged(path, text, partial=chosen != {"drift", "speed", "pipeline", "memory"}))
     print(text)
 
 
