@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <cstddef>
+#include <initializer_list>
 #include <random>
 #include <vector>
 
@@ -27,9 +28,9 @@ using optistrain::testing_helpers::random_floats;
 // cross_correlate
 
 // Checks the kernel against the plain triple loop in double for every output, for block sides
-// 8/16/32/33 and horizontal candidate counts that hit each register-group path (1..6 groups in
-// one pass, then passes of 4 + a remainder), with odd and even row counts (paired and single
-// candidate rows). The area rows are longer than required and the padding past the readable
+// 8/16/32/33 and horizontal candidate counts that hit each lane width (8 lanes up to 8
+// candidates, 16 above on the AVX-512 path) and column-block split (1..4 groups), with row
+// counts below and above a pass's rows (remainder passes). The area rows are longer than required and the padding past the readable
 // length holds random values, so a kernel that used them, or ignored the stride, would fail.
 // The output buffer has guard values after the last element, which must stay untouched.
 TEST(CrossCorrelate, MatchesNaiveTripleLoop) {
@@ -61,6 +62,57 @@ TEST(CrossCorrelate, MatchesNaiveTripleLoop) {
         for (std::size_t i = static_cast<std::size_t>(dxc) * dyc; i < out.size(); ++i)
           ASSERT_EQ(out[i], guard) << "wrote past the output at " << i;
       }
+}
+
+// Every code path of the kernel (AVX-512, AVX2, portable: those this CPU runs) against the same
+// sums written out here, exactly: each candidate's sum in the order r, then c, starting at +0,
+// one multiply-add per term. The AVX paths fuse it (fmaf); the portable path fuses it only where
+// the build targets FMA hardware, so it must equal one of the two, bit for bit. Shapes cover block
+// sides below a pass's rows (n = 1, 2), every column-block split and remainder rows. Whatever
+// paths run here, at least the best one for this CPU is checked.
+TEST(CrossCorrelate, EveryPathGivesTheDirectSumsBitForBit) {
+  using optistrain::match::CorrelatePath;
+  const int ns[] = {1, 2, 5, 16, 32, 33};
+  const int dx_counts[] = {1, 5, 8, 9, 16, 17, 33, 49, 65, 97};
+  const int dy_counts[] = {1, 2, 5, 6, 7, 13, 33};
+  int paths_run = 0;
+  for (CorrelatePath path : {CorrelatePath::portable, CorrelatePath::avx2, CorrelatePath::avx512}) {
+    if (!optistrain::match::correlate_path_supported(path)) continue;
+    ++paths_run;
+    const bool fused = path != CorrelatePath::portable;
+    unsigned seed = 7;
+    for (int n : ns)
+      for (int dxc : dx_counts)
+        for (int dyc : dy_counts) {
+          SCOPED_TRACE(testing::Message() << "path=" << static_cast<int>(path) << " n=" << n << " dx_count=" << dxc
+                                          << " dy_count=" << dyc);
+          const int rows = n + dyc - 1;
+          const std::ptrdiff_t stride = optistrain::match::correlate_row_length(n, dxc) + 3;
+          const std::vector<float> tmpl = random_floats(static_cast<std::size_t>(n) * n, seed++, -40.f, 40.f);
+          const std::vector<float> area = random_floats(static_cast<std::size_t>(rows) * stride, seed++, -90.f, 90.f);
+          std::vector<float> out(static_cast<std::size_t>(dxc) * dyc);
+          optistrain::match::cross_correlate(path, tmpl.data(), n, area.data(), stride, dxc, dyc, out.data());
+          for (int dy = 0; dy < dyc; ++dy)
+            for (int dx = 0; dx < dxc; ++dx) {
+              float with_fma = 0.0f, separate = 0.0f;
+              for (int r = 0; r < n; ++r)
+                for (int c = 0; c < n; ++c) {
+                  const float t = tmpl[r * n + c], a = area[(r + dy) * stride + c + dx];
+                  with_fma = std::fma(t, a, with_fma);
+                  const volatile float product = t * a;  // rounded on its own: no contraction
+                  separate = separate + product;
+                }
+              const float got = out[dy * dxc + dx];
+              if (fused)
+                ASSERT_EQ(got, with_fma) << "at dx=" << dx << " dy=" << dy;
+              else
+                ASSERT_TRUE(got == with_fma || got == separate)
+                    << "at dx=" << dx << " dy=" << dy << ": " << got << " vs " << with_fma << " / " << separate;
+            }
+        }
+  }
+  EXPECT_GE(paths_run, 1);
+  EXPECT_TRUE(optistrain::match::correlate_path_supported(optistrain::match::best_correlate_path()));
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -25,6 +25,12 @@ namespace {
 // Beyond this much memory for the ring of cell correlations (a search window far larger than
 // the blocks), the per-point search is used instead: its memory is bounded by the image.
 constexpr double kMaxCellBytes = 256.0 * 1024 * 1024;
+// Block rows matched per band: the cells of a band's new cell rows are computed in one parallel
+// loop and its blocks in the next, so the threads meet twice per band rather than twice per row
+// (every meeting costs the early thread a spin-wait, a long one on a loaded machine). The ring
+// then holds m + band - 1 cell rows; the band shrinks to keep it within kBandBytes.
+constexpr int kBandRows = 8;
+constexpr double kBandBytes = 32.0 * 1024 * 1024;
 
 }  // namespace
 
@@ -140,10 +146,14 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
   const double c0 = fc0, c1 = s.offset - static_cast<double>(fshift) / grey.scale;
   auto is_active = [&](std::ptrdiff_t i) { return !active || active[i]; };
 
-  // Ring of m cell rows; cell row r lives in slot r % m.
-  std::vector<float> cells(static_cast<std::size_t>(m) * cell_cols * cell_values);
+  // Ring of m + band - 1 cell rows (the cell rows of one band of block rows); cell row r lives in
+  // slot r % slots.
+  const double row_bytes = cell_bytes / m;
+  const int band = static_cast<int>(std::clamp<double>(std::floor(kBandBytes / row_bytes) - (m - 1), 1.0, kBandRows));
+  const int slots = m + band - 1;
+  std::vector<float> cells(static_cast<std::size_t>(slots) * cell_cols * cell_values);
   auto cell_at = [&](std::int64_t r, std::int64_t c) {
-    return cells.data() + (static_cast<std::size_t>(r % m) * cell_cols + static_cast<std::size_t>(c)) * cell_values;
+    return cells.data() + (static_cast<std::size_t>(r % slots) * cell_cols + static_cast<std::size_t>(c)) * cell_values;
   };
   // A cell is needed when an active block contains it.
   auto cell_needed = [&](int r, int c) {
@@ -158,18 +168,22 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
     CellCorrelator correlator(step, window);
     PointMatcher matcher(s);
     std::vector<double> block_sums(cell_values);
-    for (int row = 0; row < g.rows; ++row) {
-      // Cell rows row .. row + m - 1 are needed; all but the last were computed for earlier rows.
-      const int first_new = row == 0 ? 0 : row + m - 1;
-      const std::int64_t new_cells = static_cast<std::int64_t>(row + m - first_new) * cell_cols;
+    for (int row0 = 0; row0 < g.rows; row0 += band) {
+      // Block rows row0 .. row1 - 1 need cell rows row0 .. row1 + m - 2; those before row0 + m - 1
+      // were computed for the band before.
+      const int row1 = std::min(g.rows, row0 + band);
+      const int first_new = row0 == 0 ? 0 : row0 + m - 1;
+      const std::int64_t new_cells = static_cast<std::int64_t>(row1 + m - 1 - first_new) * cell_cols;
 #pragma omp for schedule(dynamic, 4)
       for (std::int64_t k = 0; k < new_cells; ++k) {
         const int r = first_new + static_cast<int>(k / cell_cols), c = static_cast<int>(k % cell_cols);
         if (cell_needed(r, c))
           correlator.run(ref, cur, g.x0 + c * step, g.y0 + r * step, fc0, fscale, fgain, fshift, cell_at(r, c));
-      }  // implicit barrier: the cells of this row are complete
+      }  // implicit barrier: the cells of this band are complete
+      const std::int64_t band_blocks = static_cast<std::int64_t>(row1 - row0) * g.cols;
 #pragma omp for schedule(dynamic, 4)
-      for (int col = 0; col < g.cols; ++col) {
+      for (std::int64_t b = 0; b < band_blocks; ++b) {
+        const int row = row0 + static_cast<int>(b / g.cols), col = static_cast<int>(b % g.cols);
         const std::ptrdiff_t i = static_cast<std::ptrdiff_t>(row) * g.cols + col;
         if (!is_active(i)) {
           out.u[2 * i] = out.u[2 * i + 1] = 0.0;
@@ -186,7 +200,7 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
         const RawCorrelation raw{block_sums.data(), window, c0, c1, grey.scale};
         matcher.match(ref, cur, g.x0 + col * step, g.y0 + row * step, 0, 0, s.search, out.u + 2 * i,
                       out.score + i, out.status + i, &raw);
-      }  // implicit barrier before the ring slot of this row is overwritten
+      }  // implicit barrier before the ring slots of this band are overwritten
     }
   }
 }

@@ -117,35 +117,40 @@ std::size_t match_propagate(const ImageView& ref, const ImageView& cur, const do
 
   const int threads = thread_count(settings.threads);
   std::size_t full_searches = 0;
-  std::vector<std::ptrdiff_t> batch;
+  std::vector<std::ptrdiff_t> batch, next;
   std::vector<std::uint8_t> fell_back, queued(n, 0);
-  bool seeding = true;
-  while (true) {
-    // The next batch: seeds, or every pending point touching a usable matched one. Points become
-    // usable only in the batch just done, so the pending neighbours of that batch's usable points
-    // are exactly that set (no scan of the whole grid per wave); sorted, as a scan would give them.
-    if (!seeding) {
-      std::vector<std::ptrdiff_t> next;
-      for (const std::ptrdiff_t b : batch) {
-        if (!usable(b)) continue;
-        grid.for_neighbours(b, [&](std::ptrdiff_t k) {
-          if (state[k] == kPending && !queued[k]) queued[k] = 1, next.push_back(k);
-        });
-      }
-      std::sort(next.begin(), next.end());
-      for (const std::ptrdiff_t k : next) queued[k] = 0;
-      batch.swap(next);
+  bool seeding = false, finished = false;
+  // The next batch: seeds, or every pending point touching a usable matched one. Points become
+  // usable only in the batch just done, so the pending neighbours of that batch's usable points
+  // are exactly that set (no scan of the whole grid per wave); sorted, as a scan would give them.
+  // Marks the batch just done first: within a wave every point sees the same earlier results.
+  auto next_batch = [&] {
+    for (std::size_t b = 0; b < batch.size(); ++b) state[batch[b]] = kDone, full_searches += fell_back[b];
+    next.clear();
+    for (const std::ptrdiff_t b : batch) {
+      if (!usable(b)) continue;
+      grid.for_neighbours(b, [&](std::ptrdiff_t k) {
+        if (state[k] == kPending && !queued[k]) queued[k] = 1, next.push_back(k);
+      });
     }
-    if (seeding || batch.empty()) {
-      batch = spread_seeds(grid, state, prop.seeds);  // start, or regions no wave can reach
-      if (batch.empty()) break;
-      seeding = true;
-    }
+    std::sort(next.begin(), next.end());
+    for (const std::ptrdiff_t k : next) queued[k] = 0;
+    batch.swap(next);
+    seeding = batch.empty();
+    if (seeding) batch = spread_seeds(grid, state, prop.seeds);  // start, or regions no wave can reach
+    finished = batch.empty();
     fell_back.assign(batch.size(), 0);
-    const std::ptrdiff_t m = static_cast<std::ptrdiff_t>(batch.size());
+  };
+  // One team for all the waves (each wave a parallel loop; the batch is chosen by one thread
+  // between them), so the threads are started and the matchers built once.
 #pragma omp parallel num_threads(threads)
-    {
-      PointMatcher matcher(settings);
+  {
+    PointMatcher matcher(settings);
+    while (true) {
+#pragma omp single
+      next_batch();  // implicit barrier: every thread sees the new batch and `finished`
+      if (finished) break;
+      const std::ptrdiff_t m = static_cast<std::ptrdiff_t>(batch.size());
 #pragma omp for schedule(dynamic, 8)
       for (std::ptrdiff_t b = 0; b < m; ++b) {
         const std::ptrdiff_t i = batch[b];
@@ -174,11 +179,8 @@ std::size_t match_propagate(const ImageView& ref, const ImageView& cur, const do
         fell_back[b] = 1;
         if (lscore > out.score[i] && lstatus == static_cast<std::uint8_t>(Status::ok))
           u[0] = lu[0], u[1] = lu[1], out.score[i] = lscore, out.status[i] = lstatus;
-      }
+      }  // implicit barrier: the wave is complete before the next batch is chosen
     }
-    // Mark the batch only now: within a wave every point sees the same earlier results.
-    for (std::ptrdiff_t b = 0; b < m; ++b) state[batch[b]] = kDone, full_searches += fell_back[b];
-    seeding = false;
   }
   return full_searches;
 }
