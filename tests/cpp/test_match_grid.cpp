@@ -7,11 +7,13 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <initializer_list>
 #include <stdexcept>
 #include <vector>
 
 #include "direct_csm.hpp"
 #include "optistrain/image_view.hpp"
+#include "optistrain/match/csm.hpp"
 #include "optistrain/match/match_grid.hpp"
 #include "optistrain/match/match_points.hpp"
 #include "optistrain/match/settings.hpp"
@@ -212,6 +214,52 @@ TEST(MatchGrid, AgreesWithMatchPointsAndIsThreadInvariant) {
 
 // The grid is checked in 64 bits before any work: a grid reaching past the image (even by an
 // overflowing int product) or with a zero step is refused with std::invalid_argument.
+// The box sums shared by a band of blocks (candidate_box_sums) equal, bit for bit, those a block
+// forms from its own search area: CsmSurface::search with and without them gives identical values,
+// for blocks whose own grey-level scale differs from the shared one (low- and high-contrast
+// blocks), windows clipped at every border, a hot pixel in cur, and tables computed in different
+// rectangles (chunks of columns and rows) of the image.
+TEST(MatchGrid, SharedBoxSumsEqualEachBlocksOwnBitForBit) {
+  const int w = 150, h = 120, n = 16;
+  std::vector<float> cur = random_floats(std::size_t(w) * h, 31, 0.f, 255.f);
+  std::vector<float> ref = random_floats(cur.size(), 32, 0.f, 255.f);
+  for (int y = 0; y < 40; ++y)  // a low-contrast region of ref: those blocks get a larger scale
+    for (int x = 0; x < 50; ++x) ref[y * w + x] = 100.0f + 0.01f * ref[y * w + x];
+  cur[57 * w + 66] = 3.0e30f;  // a hot pixel
+  const ImageView rv(ref.data(), w, h), cv(cur.data(), w, h);
+  const double gain = 1.1, offset = -3.0, c1 = 130.25, scale = 1.0 / 64;
+  const int bx0 = 0, by0 = 0, bcols = w - n + 1, brows = h - n + 1;  // every candidate of cur
+  std::vector<double> ts(std::size_t(bcols) * brows), tq(ts.size());
+  // The table in uneven chunks: columns [0, 37), [37, bcols), rows [0, 50), [50, brows).
+  for (int cx : {0, 37})
+    for (int cy : {0, 50}) {
+      const int cw = cx == 0 ? 37 : bcols - 37, ch = cy == 0 ? 50 : brows - 50;
+      candidate_box_sums(cv, bx0 + cx, by0 + cy, cw, ch, n, gain, offset, c1, scale, ts.data() + cy * bcols + cx,
+                         tq.data() + cy * bcols + cx, bcols);
+    }
+  const int S = 5;
+  const std::vector<double> values(std::size_t(2 * S + 1) * (2 * S + 1), 1.0);
+  RawCorrelation plain{values.data(), Window::around(0, 0, S), 120.0, c1, scale};
+  RawCorrelation shared = plain;
+  shared.box_s = ts.data(), shared.box_q = tq.data(), shared.box_stride = bcols, shared.box_x0 = bx0,
+  shared.box_y0 = by0;
+  CsmSurface a, b;
+  int compared = 0;
+  for (int y0 : {0, 3, 20, 57, h - n - 2, h - n})
+    for (int x0 : {0, 4, 30, 60, w - n - 1, w - n}) {
+      SCOPED_TRACE(testing::Message() << "block at " << x0 << ", " << y0);
+      ASSERT_EQ(a.set_block(rv, x0, y0, n, 0.0), Status::ok);
+      ASSERT_EQ(b.set_block(rv, x0, y0, n, 0.0), Status::ok);
+      const Status sa = a.search(cv, x0, y0, Window::around(0, 0, S), 0.2, gain, offset, &plain);
+      const Status sb = b.search(cv, x0, y0, Window::around(0, 0, S), 0.2, gain, offset, &shared);
+      ASSERT_EQ(sa, sb);
+      ASSERT_EQ(a.values().size(), b.values().size());
+      ASSERT_EQ(std::memcmp(a.values().data(), b.values().data(), a.values().size() * sizeof(double)), 0);
+      compared += static_cast<int>(a.values().size());
+    }
+  EXPECT_GT(compared, 1000);
+}
+
 TEST(MatchGrid, RefusesGridsOutsideTheImage) {
   const Pair p(48, 40, 0, 0, 13);
   const Settings s = integer_settings(16, 2);

@@ -12,6 +12,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <vector>
 
 #include "clones.hpp"
 #include "match/grey_scale.hpp"
@@ -219,6 +220,24 @@ void fill_area(const float* src, std::ptrdiff_t src_stride, int rows, int cols, 
 
 }  // namespace
 
+void candidate_box_sums(const ImageView& cur, int x, int y, int cols, int rows, int n, double gain, double offset,
+                        double c1, double scale, double* s_out, double* q_out, std::ptrdiff_t out_stride) {
+  // The area search() fills for a window of these candidates, with its grey-level map (the same
+  // float factors: fgain, fshift), and the same box sums anchored at image rows.
+  const int area_rows = rows + n - 1, area_cols = cols + n - 1;
+  std::vector<float> area(static_cast<std::size_t>(area_rows) * area_cols);
+  const float fgain = static_cast<float>(gain * scale);
+  const float fshift = static_cast<float>((offset - c1) * scale);
+  fill_area(cur.row(y) + x, cur.stride, area_rows, area_cols, fgain, fshift, area.data(), area_cols);
+  std::vector<double> scratch(2 * (static_cast<std::size_t>(area_rows) + rows + 1) * area_cols);
+  std::vector<double> bs(static_cast<std::size_t>(rows) * cols), bq(bs.size());
+  box_sums(area.data(), area_cols, area_rows, area_cols, n, y, scratch.data(), bs.data(), bq.data());
+  for (int r = 0; r < rows; ++r) {
+    std::copy_n(bs.data() + static_cast<std::size_t>(r) * cols, cols, s_out + r * out_stride);
+    std::copy_n(bq.data() + static_cast<std::size_t>(r) * cols, cols, q_out + r * out_stride);
+  }
+}
+
 Status CsmSurface::evaluate(const ImageView& ref, const ImageView& cur, int x0, int y0, int n,
                             const Window& wanted, double k, double min_std, double gain, double offset) {
   const Status st = set_block(ref, x0, y0, n, min_std);
@@ -284,12 +303,17 @@ Status CsmSurface::search(const ImageView& cur, int x0, int y0, const Window& wa
 
   // Search area b1 = (gain * b + offset - c1) * scale, zero-padded to whole lane groups; c1 is then
   // the level the float shift actually subtracts.
+  // (Not needed where the box sums come with the shared correlation sums: the area is only read
+  // by the kernel and the box sums.)
+  const bool shared_boxes = raw && raw->box_s;
   const int row_len = correlate_row_length(n, nx);
-  area_.resize(static_cast<std::size_t>(area_rows) * row_len);
   const float fgain = static_cast<float>(gain * scale);
   const float fshift = static_cast<float>((offset - level) * scale);
   const double c1 = offset - static_cast<double>(fshift) / scale;
-  fill_area(cur.row(ay) + ax, cur.stride, area_rows, area_cols, fgain, fshift, area_.data(), row_len);
+  if (!shared_boxes) {
+    area_.resize(static_cast<std::size_t>(area_rows) * row_len);
+    fill_area(cur.row(ay) + ax, cur.stride, area_rows, area_cols, fgain, fshift, area_.data(), row_len);
+  }
 
   // The correlation term of each candidate, scaled, and the constants that complete S_tb:
   //   kernel:      x = sum t b1,               S_tb = x + (c1 - mean) T          (T = sum t, ~0)
@@ -316,10 +340,21 @@ Status CsmSurface::search(const ImageView& cur, int x0, int y0, const Window& wa
     alpha = (c1 - mean_) * scale * tmpl_sum_;
   }
 
-  // n x n box sums of b1 and b1^2 for every candidate, in double and without subtraction.
-  box_scratch_.resize(2 * (static_cast<std::size_t>(area_rows) + ny + 1) * area_cols);
+  // n x n box sums of b1 and b1^2 for every candidate, in double and without subtraction: shared
+  // ones scaled by the power of two between the scales (exact), else from the area.
   box_s_.resize(cells), box_q_.resize(cells);
-  box_sums(area_.data(), row_len, area_rows, area_cols, n, ay, box_scratch_.data(), box_s_.data(), box_q_.data());
+  if (shared_boxes) {
+    const double r1 = scale / raw->scale, r2 = r1 * r1;
+    for (int dy = 0; dy < ny; ++dy) {
+      const std::ptrdiff_t at = (ay + dy - raw->box_y0) * raw->box_stride + (ax - raw->box_x0);
+      double* bs = box_s_.data() + static_cast<std::size_t>(dy) * nx;
+      double* bq = box_q_.data() + static_cast<std::size_t>(dy) * nx;
+      for (int dx = 0; dx < nx; ++dx) bs[dx] = r1 * raw->box_s[at + dx], bq[dx] = r2 * raw->box_q[at + dx];
+    }
+  } else {
+    box_scratch_.resize(2 * (static_cast<std::size_t>(area_rows) + ny + 1) * area_cols);
+    box_sums(area_.data(), row_len, area_rows, area_cols, n, ay, box_scratch_.data(), box_s_.data(), box_q_.data());
+  }
 
   values_.resize(cells);
   csm_from_sums(raw_.data(), box_s_.data(), box_q_.data(), cells, M, alpha, (c1 - mean_) * scale,

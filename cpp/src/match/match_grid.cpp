@@ -31,6 +31,10 @@ constexpr double kMaxCellBytes = 256.0 * 1024 * 1024;
 // then holds m + band - 1 cell rows; the band shrinks to keep it within kBandBytes.
 constexpr int kBandRows = 8;
 constexpr double kBandBytes = 32.0 * 1024 * 1024;
+// The candidates' box sums are computed once per band for all its blocks (candidate_box_sums, in
+// chunks of this many columns, one task each) where they take at most kBoxBytes; else per block.
+constexpr int kBoxChunk = 256;
+constexpr double kBoxBytes = 64.0 * 1024 * 1024;
 
 }  // namespace
 
@@ -163,6 +167,16 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
     return false;
   };
 
+  // The band's table of candidate box sums: candidates (X, Y) of cur reachable from its blocks.
+  const std::int64_t box_x0 = std::max<std::int64_t>(0, g.x0 + window.dx_min);
+  const std::int64_t box_x1 = std::min<std::int64_t>(cur.width - n, x_last + window.dx_max);
+  const std::int64_t box_cols = box_x1 - box_x0 + 1;
+  const std::int64_t box_rows_max = static_cast<std::int64_t>(band - 1) * step + window.height();
+  const bool share_boxes =
+      box_cols > 0 && 16.0 * static_cast<double>(box_cols) * static_cast<double>(box_rows_max) <= kBoxBytes;
+  std::vector<double> box_s(share_boxes ? static_cast<std::size_t>(box_cols * box_rows_max) : 0), box_q(box_s.size());
+  const std::int64_t box_chunks = share_boxes ? (box_cols + kBoxChunk - 1) / kBoxChunk : 0;
+
 #pragma omp parallel num_threads(threads)
   {
     CellCorrelator correlator(step, window);
@@ -174,12 +188,24 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
       const int row1 = std::min(g.rows, row0 + band);
       const int first_new = row0 == 0 ? 0 : row0 + m - 1;
       const std::int64_t new_cells = static_cast<std::int64_t>(row1 + m - 1 - first_new) * cell_cols;
-#pragma omp for schedule(dynamic, 4)
+#pragma omp for schedule(dynamic, 4) nowait
       for (std::int64_t k = 0; k < new_cells; ++k) {
         const int r = first_new + static_cast<int>(k / cell_cols), c = static_cast<int>(k % cell_cols);
         if (cell_needed(r, c))
           correlator.run(ref, cur, g.x0 + c * step, g.y0 + r * step, fc0, fscale, fgain, fshift, cell_at(r, c));
-      }  // implicit barrier: the cells of this band are complete
+      }
+      const std::int64_t box_y0 = std::max<std::int64_t>(0, g.y0 + static_cast<std::int64_t>(row0) * step + window.dy_min);
+      const std::int64_t box_y1 = std::min<std::int64_t>(
+          cur.height - n, g.y0 + static_cast<std::int64_t>(row1 - 1) * step + window.dy_max);
+      const bool band_boxes = share_boxes && box_y1 >= box_y0;
+      const std::int64_t band_chunks = band_boxes ? box_chunks : 0;
+#pragma omp for schedule(dynamic, 1)
+      for (std::int64_t k = 0; k < band_chunks; ++k) {
+        const std::int64_t x = box_x0 + k * kBoxChunk, cols = std::min<std::int64_t>(kBoxChunk, box_x1 + 1 - x);
+        candidate_box_sums(cur, static_cast<int>(x), static_cast<int>(box_y0), static_cast<int>(cols),
+                           static_cast<int>(box_y1 - box_y0 + 1), n, s.gain, s.offset, c1, grey.scale,
+                           box_s.data() + (x - box_x0), box_q.data() + (x - box_x0), box_cols);
+      }  // implicit barrier: the cells and box sums of this band are complete
       const std::int64_t band_blocks = static_cast<std::int64_t>(row1 - row0) * g.cols;
 #pragma omp for schedule(dynamic, 4)
       for (std::int64_t b = 0; b < band_blocks; ++b) {
@@ -197,7 +223,9 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
             const float* cell = cell_at(row + p, col + q);
             for (std::size_t v = 0; v < cell_values; ++v) block_sums[v] += cell[v];
           }
-        const RawCorrelation raw{block_sums.data(), window, c0, c1, grey.scale};
+        const RawCorrelation raw{block_sums.data(), window, c0, c1, grey.scale,
+                                 band_boxes ? box_s.data() : nullptr, band_boxes ? box_q.data() : nullptr,
+                                 box_cols, box_x0, box_y0};
         matcher.match(ref, cur, g.x0 + col * step, g.y0 + row * step, 0, 0, s.search, out.u + 2 * i,
                       out.score + i, out.status + i, &raw);
       }  // implicit barrier before the ring slots of this band are overwritten

@@ -29,11 +29,27 @@ struct Window {
 // sum over the block of (a - c0) s * (gain * b + offset - c1) s, for the candidates of `window`
 // (c0 and c1: any levels near each image's, which keep the float sums accurate; s: the power of
 // two the grey levels were scaled by; non-finite sums make their candidates score 0).
+// Optionally also the candidates' n x n box sums of b1 = (gain * b + offset - c1) s and of b1^2,
+// shared by the blocks whose candidates they cover (candidate_box_sums with the same c1 and s):
+// those of the candidate block with top-left pixel (X, Y) of cur at
+// box_s/box_q[(Y - box_y0) * box_stride + X - box_x0]; they must cover every candidate of the
+// window that lies inside cur.
 struct RawCorrelation {
   const double* values = nullptr;
   Window window;
   double c0 = 0.0, c1 = 0.0, scale = 1.0;
+  const double *box_s = nullptr, *box_q = nullptr;
+  std::ptrdiff_t box_stride = 0;
+  std::int64_t box_x0 = 0, box_y0 = 0;
 };
+
+// The n x n box sums of b1 = (gain * b + offset - c1) s (s: a power of two) and of b1^2 for the
+// candidate blocks of cur with top-left pixels (x .. x + cols - 1, y .. y + rows - 1), all inside
+// cur: s_out/q_out[(Y - y) * out_stride + X - x]. Each value is, bit for bit, the one
+// CsmSurface::search forms for that candidate with a RawCorrelation of levels c1 and scale s (times
+// the power of two relating the scales), whatever the rectangle it is computed in.
+void candidate_box_sums(const ImageView& cur, int x, int y, int cols, int rows, int n, double gain, double offset,
+                        double c1, double scale, double* s_out, double* q_out, std::ptrdiff_t out_stride);
 
 // The CSM of one reference block against each candidate of a window, with the per-thread
 // scratch buffers it needs (reuse one instance per thread: evaluate() does not allocate
