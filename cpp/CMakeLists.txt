@@ -22,6 +22,9 @@ target_link_libraries(optistrain_core PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX)
 # them or select on a float comparison (csm_from_sums); neither reorders any arithmetic, so results are
 # unchanged bit for bit.
 target_compile_options(optistrain_core PRIVATE -Wall -Wextra -fno-math-errno -fno-trapping-math)
+# The image-shift resampling runs in AVX clones but rounds as the baseline code does (no fused
+# multiply-adds), so vectorising it changed no sample: the results stayed those of before, bit for bit.
+set_source_files_properties(src/match/match_points.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 if(OPTISTRAIN_ARCH)
   target_compile_options(optistrain_core PRIVATE -march=${OPTISTRAIN_ARCH})
 endif()

@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "optistrain/match/csm.hpp"
+#include "clones.hpp"
 #include "optistrain/match/subpixel.hpp"
 #include "threads.hpp"
 
@@ -43,6 +44,25 @@ void keys_weights(double t, float w[4]) {
   w[2] = static_cast<float>(near(1.0 - t)), w[3] = static_cast<float>(far(2.0 - t));
 }
 
+// The separable 4-tap resampling of resample(): rows first (m + 3 rows of m samples from `src`,
+// into `tmp`), then columns (m x m, into `dst`). Vectorised per CPU (AVX-512/AVX2 clones); this
+// file is compiled with -ffp-contract=off, so every clone rounds each product and sum as the
+// baseline code does: the same samples, bit for bit, whichever clone runs.
+OPTISTRAIN_CLONES
+void resample_separable(const float* src, std::ptrdiff_t stride, int m, const float wx[4], const float wy[4], float* tmp,
+                        float* dst) {
+  for (int j = 0; j < m + 3; ++j) {
+    const float* s = src + j * stride;
+    float* d = tmp + static_cast<std::size_t>(j) * m;
+    for (int i = 0; i < m; ++i) d[i] = wx[0] * s[i] + wx[1] * s[i + 1] + wx[2] * s[i + 2] + wx[3] * s[i + 3];
+  }
+  for (int j = 0; j < m; ++j)
+    for (int i = 0; i < m; ++i) {
+      const float* col = tmp + static_cast<std::size_t>(j) * m + i;
+      dst[static_cast<std::size_t>(j) * m + i] = wy[0] * col[0] + wy[1] * col[m] + wy[2] * col[2 * m] + wy[3] * col[3 * m];
+    }
+}
+
 }  // namespace
 
 struct PointMatcher::Impl {
@@ -61,18 +81,8 @@ struct PointMatcher::Impl {
     float wx[4], wy[4];
     keys_weights(ux - ix, wx), keys_weights(uy - iy, wy);
     rows_tmp.resize(static_cast<std::size_t>(m + 3) * m);
-    for (int j = 0; j < m + 3; ++j) {
-      const float* src = cur.row(top + j) + left;
-      float* dst = rows_tmp.data() + static_cast<std::size_t>(j) * m;
-      for (int i = 0; i < m; ++i)
-        dst[i] = wx[0] * src[i] + wx[1] * src[i + 1] + wx[2] * src[i + 2] + wx[3] * src[i + 3];
-    }
     shifted.resize(static_cast<std::size_t>(m) * m);
-    for (int j = 0; j < m; ++j)
-      for (int i = 0; i < m; ++i) {
-        const float* col = rows_tmp.data() + static_cast<std::size_t>(j) * m + i;
-        shifted[static_cast<std::size_t>(j) * m + i] = wy[0] * col[0] + wy[1] * col[m] + wy[2] * col[2 * m] + wy[3] * col[3 * m];
-      }
+    resample_separable(cur.row(top) + left, cur.stride, m, wx, wy, rows_tmp.data(), shifted.data());
     return true;
   }
 
