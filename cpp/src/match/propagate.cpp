@@ -4,11 +4,14 @@
 #include <omp.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
+#include <memory>
 #include <stdexcept>
 #include <string>
 #include <vector>
 
+#include "blocking_barrier.hpp"
 #include "threads.hpp"
 
 namespace optistrain::match {
@@ -141,18 +144,31 @@ std::size_t match_propagate(const ImageView& ref, const ImageView& cur, const do
     finished = batch.empty();
     fell_back.assign(batch.size(), 0);
   };
-  // One team for all the waves (each wave a parallel loop; the batch is chosen by one thread
-  // between them), so the threads are started and the matchers built once.
+  // One team for all the waves, so the threads are started and the matchers built once. The
+  // first thread chooses each batch, then all take chunks of it as they come (an atomic counter:
+  // which thread matches a point changes nothing in its result). They meet before and after every
+  // wave at a blocking barrier (OpenMP's own barriers spin: see blocking_barrier.hpp).
+  constexpr std::ptrdiff_t kChunk = 8;
+  std::atomic<std::ptrdiff_t> next_chunk{0};
+  std::unique_ptr<BlockingBarrier> meet;
 #pragma omp parallel num_threads(threads)
   {
-    PointMatcher matcher(settings);
-    while (true) {
 #pragma omp single
-      next_batch();  // implicit barrier: every thread sees the new batch and `finished`
+    meet = std::make_unique<BlockingBarrier>(omp_get_num_threads());  // the team's actual size
+    PointMatcher matcher(settings);
+    const bool chooser = omp_get_thread_num() == 0;
+    while (true) {
+      if (chooser) next_batch(), next_chunk.store(0, std::memory_order_relaxed);
+      meet->wait();  // every thread sees the new batch and `finished`
       if (finished) break;
       const std::ptrdiff_t m = static_cast<std::ptrdiff_t>(batch.size());
-#pragma omp for schedule(dynamic, 8)
-      for (std::ptrdiff_t b = 0; b < m; ++b) {
+      std::ptrdiff_t b0, b1;
+      auto take_chunk = [&] {
+        b0 = next_chunk.fetch_add(kChunk, std::memory_order_relaxed), b1 = std::min(m, b0 + kChunk);
+        return b0 < m;
+      };
+      while (take_chunk())
+      for (std::ptrdiff_t b = b0; b < b1; ++b) {
         const std::ptrdiff_t i = batch[b];
         double* u = out.u + 2 * i;
         const int x0 = origin[2 * i], y0 = origin[2 * i + 1];
@@ -179,7 +195,8 @@ std::size_t match_propagate(const ImageView& ref, const ImageView& cur, const do
         fell_back[b] = 1;
         if (lscore > out.score[i] && lstatus == static_cast<std::uint8_t>(Status::ok))
           u[0] = lu[0], u[1] = lu[1], out.score[i] = lscore, out.status[i] = lstatus;
-      }  // implicit barrier: the wave is complete before the next batch is chosen
+      }
+      meet->wait();  // the wave is complete before the next batch is chosen
     }
   }
   return full_searches;
