@@ -107,10 +107,14 @@ void box_sums(const float* v, std::size_t stride, int rows, int cols, int n, int
   double* suf_s = col_q + static_cast<std::size_t>(ny) * w;  // one row: the running suffix
   double* suf_q = suf_s + w;
   auto starts_segment = [&](int r) { return (y0 + r) % n == 0; };  // y0 + r >= 0
-  for (int r = 0; r < rows; ++r) {
+  // Prefixes are read only in segments that start after row 0 (a window from a row inside the
+  // first segment ends in the next one; one from a segment's first row is that segment): from
+  // the first such start on. (This skips up to n rows of work and changes no value.)
+  const int first_start = (n - y0 % n) % n == 0 ? n : (n - y0 % n) % n;
+  for (int r = first_start; r < rows; ++r) {
     const float* a = v + static_cast<std::size_t>(r) * stride;
     double *ps = pre_s + r * w, *pq = pre_q + r * w;
-    if (r == 0 || starts_segment(r)) {
+    if (starts_segment(r)) {
       for (std::size_t c = 0; c < w; ++c) {
         const double x = a[c];
         ps[c] = x, pq[c] = x * x;
