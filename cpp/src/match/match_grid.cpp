@@ -15,6 +15,7 @@
 #include <string>
 #include <vector>
 
+#include "clones.hpp"
 #include "optistrain/match/correlate.hpp"
 #include "match/grey_scale.hpp"
 #include "threads.hpp"
@@ -64,6 +65,13 @@ GreyLevels grid_grey_levels(const ImageView& ref, const ImageView& cur, const Bl
 }
 
 namespace {
+
+// sums[v] += cell[v] (float to double): the blocks' correlation sums from their cells, vectorised
+// per CPU (only conversions and adds, in the same order: the same sums on every clone).
+OPTISTRAIN_CLONES
+void add_cell(const float* cell, std::size_t count, double* sums) {
+  for (std::size_t v = 0; v < count; ++v) sums[v] += cell[v];
+}
 
 // Correlation of one cell with every candidate of a window of displacements, as float sums.
 class CellCorrelator {
@@ -219,10 +227,7 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
         }
         std::fill(block_sums.begin(), block_sums.end(), 0.0);
         for (int p = 0; p < m; ++p)
-          for (int q = 0; q < m; ++q) {
-            const float* cell = cell_at(row + p, col + q);
-            for (std::size_t v = 0; v < cell_values; ++v) block_sums[v] += cell[v];
-          }
+          for (int q = 0; q < m; ++q) add_cell(cell_at(row + p, col + q), cell_values, block_sums.data());
         const RawCorrelation raw{block_sums.data(), window, c0, c1, grey.scale,
                                  band_boxes ? box_s.data() : nullptr, band_boxes ? box_q.data() : nullptr,
                                  box_cols, box_x0, box_y0};
