@@ -7,7 +7,7 @@
 //                      sub-pixel fit, a 256 x 256 pair, blocks on a grid of step n / 2 (Time is
 //                      per grid; items_per_second counts blocks).
 // Arguments: block side n = 16/32/64, search half-width s = 8/16.
-// Counters (over the wall-clock time of the timed loop): GFLOP/s of the correlation (2 n^2 (2s+1)^2 useful flops per block: one multiply and
+// Counters (over the wall-clock time of the timed loop; the cpu_ ones over its thread CPU time): GFLOP/s of the correlation (2 n^2 (2s+1)^2 useful flops per block: one multiply and
 // one add per template pixel and candidate; the evaluate() row counts the same flops, so its
 // figure is the correlation-equivalent rate) and peak_frac, that rate over one core's FMA peak:
 //   peak = 1 core x clock (first "cpu MHz" of /proc/cpuinfo) x 2 FMA units x lanes x 2 flops,
@@ -19,6 +19,7 @@
 #include <chrono>
 #include <cstdint>
 #include <cstdio>
+#include <ctime>
 #include <fstream>
 #include <random>
 #include <string>
@@ -80,23 +81,36 @@ std::vector<float> random_floats(std::size_t count, unsigned seed, float lo, flo
   return v;
 }
 
-// Wall-clock seconds of the timed loop, measured here so that the counters are plain numbers
-// (Google Benchmark's rate counters would print them with a "/s" suffix).
+double thread_cpu_seconds() {
+  timespec t{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+  return t.tv_sec + 1e-9 * t.tv_nsec;
+}
+
+// Wall-clock and thread CPU seconds of the timed loop, measured here so that the counters are
+// plain numbers (Google Benchmark's rate counters would print them with a "/s" suffix).
 class LoopClock {
  public:
-  LoopClock() : start_(std::chrono::steady_clock::now()) {}
+  LoopClock() : start_(std::chrono::steady_clock::now()), cpu_start_(thread_cpu_seconds()) {}
   double seconds() const { return std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count(); }
+  double cpu_seconds() const { return thread_cpu_seconds() - cpu_start_; }
 
  private:
   std::chrono::steady_clock::time_point start_;
+  double cpu_start_;
 };
 
-void set_counters(benchmark::State& state, double seconds, int n, int candidates_per_side) {
+// GFLOP/s and peak_frac over the wall-clock time; cpu_GFLOP/s and cpu_peak_frac over the
+// thread's CPU time, which a loaded machine (another process on the core) does not inflate.
+void set_counters(benchmark::State& state, const LoopClock& clock, int n, int candidates_per_side) {
+  const double seconds = clock.seconds(), cpu = clock.cpu_seconds();
   const double flops = 2.0 * n * n * candidates_per_side * candidates_per_side * state.iterations();
-  const double rate = seconds > 0 ? flops / seconds : 0.0;
+  const double rate = seconds > 0 ? flops / seconds : 0.0, cpu_rate = cpu > 0 ? flops / cpu : 0.0;
   state.SetItemsProcessed(state.iterations());  // items = blocks
   state.counters["GFLOP/s"] = rate * 1e-9;
   state.counters["peak_frac"] = peak().mhz > 0 ? rate / peak().flops() : 0.0;
+  state.counters["cpu_GFLOP/s"] = cpu_rate * 1e-9;
+  state.counters["cpu_peak_frac"] = peak().mhz > 0 ? cpu_rate / peak().flops() : 0.0;
 }
 
 // The kernel alone: zero-mean-like template, a search area padded as the kernel requires.
@@ -117,7 +131,7 @@ void BM_CrossCorrelate(benchmark::State& state) {
     benchmark::DoNotOptimize(out.data());
     benchmark::ClobberMemory();
   }
-  set_counters(state, clock.seconds(), n, count);
+  set_counters(state, clock, n, count);
 }
 
 // One block's whole CSM surface, in the middle of a 256 x 256 random image pair.
@@ -136,7 +150,7 @@ void BM_CsmEvaluate(benchmark::State& state) {
     benchmark::DoNotOptimize(status);
     benchmark::DoNotOptimize(surface.values().data());
   }
-  set_counters(state, clock.seconds(), n, 2 * s + 1);
+  set_counters(state, clock, n, 2 * s + 1);
 }
 
 // The shared-cell full search over a whole grid, one thread; reported per block.
