@@ -74,7 +74,7 @@ TEST(CrossCorrelate, EveryPathGivesTheDirectSumsBitForBit) {
   using optistrain::match::CorrelatePath;
   const int ns[] = {1, 2, 5, 16, 32, 33};
   const int dx_counts[] = {1, 5, 8, 9, 16, 17, 33, 49, 65, 97};
-  const int dy_counts[] = {1, 2, 5, 6, 7, 13, 33};
+  const int dy_counts[] = {1, 2, 5, 6, 7, 8, 13, 16, 33};
   int paths_run = 0;
   for (CorrelatePath path : {CorrelatePath::portable, CorrelatePath::avx2, CorrelatePath::avx512}) {
     if (!optistrain::match::correlate_path_supported(path)) continue;
@@ -90,8 +90,11 @@ TEST(CrossCorrelate, EveryPathGivesTheDirectSumsBitForBit) {
           const std::ptrdiff_t stride = optistrain::match::correlate_row_length(n, dxc) + 3;
           const std::vector<float> tmpl = random_floats(static_cast<std::size_t>(n) * n, seed++, -40.f, 40.f);
           const std::vector<float> area = random_floats(static_cast<std::size_t>(rows) * stride, seed++, -90.f, 90.f);
-          std::vector<float> out(static_cast<std::size_t>(dxc) * dyc);
+          const float guard = 12345.0f;
+          std::vector<float> out(static_cast<std::size_t>(dxc) * dyc + 16, guard);
           optistrain::match::cross_correlate(path, tmpl.data(), n, area.data(), stride, dxc, dyc, out.data());
+          for (std::size_t i = static_cast<std::size_t>(dxc) * dyc; i < out.size(); ++i)
+            ASSERT_EQ(out[i], guard) << "wrote past the output at " << i;
           for (int dy = 0; dy < dyc; ++dy)
             for (int dx = 0; dx < dxc; ++dx) {
               float with_fma = 0.0f, separate = 0.0f;

@@ -106,22 +106,26 @@ OPTISTRAIN_INLINE void pass(const float* tmpl, int n, const float* area, std::pt
   }
 }
 
-// Register budget: accumulators R x G plus G area vectors and a broadcast. 16-lane vectors exist
+// Register budget: accumulators R x G plus G area vectors and a broadcast (16 lanes, 3 groups:
+// 24 + 3 + 1 of 32). 16-lane vectors exist
 // only on the AVX-512 path, which has 32 vector registers; 8-lane code must fit in 16.
 template <class V>
 constexpr int kMaxGroups = kLanes<V> == 16 ? 4 : 3;
 template <class V, int G>
-constexpr int kRows = kLanes<V> == 16 ? (G <= 3 ? 6 : 5) : (G == 1 ? 6 : G == 2 ? 4 : 3);
+constexpr int kRows = kLanes<V> == 16 ? (G <= 3 ? 8 : 5) : (G == 1 ? 6 : G == 2 ? 4 : 3);
 
-// All candidate rows for G lane groups from column d0: passes of kRows rows, then the remainder.
+// All candidate rows for G lane groups from column d0: as few passes of at most kRows rows as
+// possible, of balanced sizes (33 rows: 7 + 7 + 7 + 6 + 6, not 8 + 8 + 8 + 8 + 1).
 template <class V, bool A, int G>
 OPTISTRAIN_INLINE void column_block(const float* tmpl, int n, const float* area, std::ptrdiff_t stride, int dx_count,
                                     int dy_count, int d0, float* out) {
   constexpr int R = kRows<V, G>;
   const int width = d0 + G * kLanes<V> <= dx_count ? G * kLanes<V> : dx_count - d0;
-  for (int dy = 0; dy < dy_count;) {
-    int rows = dy_count - dy < R ? dy_count - dy : R;
-    if (rows > n) rows = n;  // a pass needs R <= n
+  const int passes = (dy_count + R - 1) / R;
+  for (int dy = 0, p = 0; dy < dy_count; ++p) {
+    int rows = p < passes ? (dy_count - dy + (passes - p) - 1) / (passes - p) : dy_count - dy;
+    if (rows > R) rows = R;
+    if (rows > n) rows = n;  // a pass needs R <= n (then more passes follow)
     const float* a = area + dy * stride + d0;
     float* o = out + static_cast<std::ptrdiff_t>(dy) * dx_count + d0;
     switch (rows) {
@@ -130,7 +134,7 @@ OPTISTRAIN_INLINE void column_block(const float* tmpl, int n, const float* area,
     if constexpr (K <= R) pass<V, A, G, K>(tmpl, n, a, stride, o, dx_count, width); \
     break;
       OPTISTRAIN_CASE(1) OPTISTRAIN_CASE(2) OPTISTRAIN_CASE(3) OPTISTRAIN_CASE(4) OPTISTRAIN_CASE(5)
-      OPTISTRAIN_CASE(6)
+      OPTISTRAIN_CASE(6) OPTISTRAIN_CASE(7) OPTISTRAIN_CASE(8)
 #undef OPTISTRAIN_CASE
     }
     dy += rows;
