@@ -15,6 +15,7 @@
 #include <string>
 #include <vector>
 
+#include "clones.hpp"
 #include "optistrain/match/correlate.hpp"
 #include "match/grey_scale.hpp"
 #include "threads.hpp"
@@ -25,6 +26,16 @@ namespace {
 // Beyond this much memory for the ring of cell correlations (a search window far larger than
 // the blocks), the per-point search is used instead: its memory is bounded by the image.
 constexpr double kMaxCellBytes = 256.0 * 1024 * 1024;
+// Block rows matched per band: the cells of a band's new cell rows are computed in one parallel
+// loop and its blocks in the next, so the threads meet twice per band rather than twice per row
+// (every meeting costs the early thread a spin-wait, a long one on a loaded machine). The ring
+// then holds m + band - 1 cell rows; the band shrinks to keep it within kBandBytes.
+constexpr int kBandRows = 8;
+constexpr double kBandBytes = 32.0 * 1024 * 1024;
+// The candidates' box sums are computed once per band for all its blocks (candidate_box_sums, in
+// chunks of this many columns, one task each) where they take at most kBoxBytes; else per block.
+constexpr int kBoxChunk = 256;
+constexpr double kBoxBytes = 64.0 * 1024 * 1024;
 
 }  // namespace
 
@@ -54,6 +65,13 @@ GreyLevels grid_grey_levels(const ImageView& ref, const ImageView& cur, const Bl
 }
 
 namespace {
+
+// sums[v] += cell[v] (float to double): the blocks' correlation sums from their cells, vectorised
+// per CPU (only conversions and adds, in the same order: the same sums on every clone).
+OPTISTRAIN_CLONES
+void add_cell(const float* cell, std::size_t count, double* sums) {
+  for (std::size_t v = 0; v < count; ++v) sums[v] += cell[v];
+}
 
 // Correlation of one cell with every candidate of a window of displacements, as float sums.
 class CellCorrelator {
@@ -140,10 +158,14 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
   const double c0 = fc0, c1 = s.offset - static_cast<double>(fshift) / grey.scale;
   auto is_active = [&](std::ptrdiff_t i) { return !active || active[i]; };
 
-  // Ring of m cell rows; cell row r lives in slot r % m.
-  std::vector<float> cells(static_cast<std::size_t>(m) * cell_cols * cell_values);
+  // Ring of m + band - 1 cell rows (the cell rows of one band of block rows); cell row r lives in
+  // slot r % slots.
+  const double row_bytes = cell_bytes / m;
+  const int band = static_cast<int>(std::clamp<double>(std::floor(kBandBytes / row_bytes) - (m - 1), 1.0, kBandRows));
+  const int slots = m + band - 1;
+  std::vector<float> cells(static_cast<std::size_t>(slots) * cell_cols * cell_values);
   auto cell_at = [&](std::int64_t r, std::int64_t c) {
-    return cells.data() + (static_cast<std::size_t>(r % m) * cell_cols + static_cast<std::size_t>(c)) * cell_values;
+    return cells.data() + (static_cast<std::size_t>(r % slots) * cell_cols + static_cast<std::size_t>(c)) * cell_values;
   };
   // A cell is needed when an active block contains it.
   auto cell_needed = [&](int r, int c) {
@@ -153,23 +175,49 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
     return false;
   };
 
+  // The band's table of candidate box sums: candidates (X, Y) of cur reachable from its blocks.
+  const std::int64_t box_x0 = std::max<std::int64_t>(0, g.x0 + window.dx_min);
+  const std::int64_t box_x1 = std::min<std::int64_t>(cur.width - n, x_last + window.dx_max);
+  const std::int64_t box_cols = box_x1 - box_x0 + 1;
+  const std::int64_t box_rows_max = static_cast<std::int64_t>(band - 1) * step + window.height();
+  const bool share_boxes =
+      box_cols > 0 && 16.0 * static_cast<double>(box_cols) * static_cast<double>(box_rows_max) <= kBoxBytes;
+  std::vector<double> box_s(share_boxes ? static_cast<std::size_t>(box_cols * box_rows_max) : 0), box_q(box_s.size());
+  const std::int64_t box_chunks = share_boxes ? (box_cols + kBoxChunk - 1) / kBoxChunk : 0;
+
 #pragma omp parallel num_threads(threads)
   {
     CellCorrelator correlator(step, window);
     PointMatcher matcher(s);
     std::vector<double> block_sums(cell_values);
-    for (int row = 0; row < g.rows; ++row) {
-      // Cell rows row .. row + m - 1 are needed; all but the last were computed for earlier rows.
-      const int first_new = row == 0 ? 0 : row + m - 1;
-      const std::int64_t new_cells = static_cast<std::int64_t>(row + m - first_new) * cell_cols;
-#pragma omp for schedule(dynamic, 4)
+    for (int row0 = 0; row0 < g.rows; row0 += band) {
+      // Block rows row0 .. row1 - 1 need cell rows row0 .. row1 + m - 2; those before row0 + m - 1
+      // were computed for the band before.
+      const int row1 = std::min(g.rows, row0 + band);
+      const int first_new = row0 == 0 ? 0 : row0 + m - 1;
+      const std::int64_t new_cells = static_cast<std::int64_t>(row1 + m - 1 - first_new) * cell_cols;
+#pragma omp for schedule(dynamic, 4) nowait
       for (std::int64_t k = 0; k < new_cells; ++k) {
         const int r = first_new + static_cast<int>(k / cell_cols), c = static_cast<int>(k % cell_cols);
         if (cell_needed(r, c))
           correlator.run(ref, cur, g.x0 + c * step, g.y0 + r * step, fc0, fscale, fgain, fshift, cell_at(r, c));
-      }  // implicit barrier: the cells of this row are complete
+      }
+      const std::int64_t box_y0 = std::max<std::int64_t>(0, g.y0 + static_cast<std::int64_t>(row0) * step + window.dy_min);
+      const std::int64_t box_y1 = std::min<std::int64_t>(
+          cur.height - n, g.y0 + static_cast<std::int64_t>(row1 - 1) * step + window.dy_max);
+      const bool band_boxes = share_boxes && box_y1 >= box_y0;
+      const std::int64_t band_chunks = band_boxes ? box_chunks : 0;
+#pragma omp for schedule(dynamic, 1)
+      for (std::int64_t k = 0; k < band_chunks; ++k) {
+        const std::int64_t x = box_x0 + k * kBoxChunk, cols = std::min<std::int64_t>(kBoxChunk, box_x1 + 1 - x);
+        candidate_box_sums(cur, static_cast<int>(x), static_cast<int>(box_y0), static_cast<int>(cols),
+                           static_cast<int>(box_y1 - box_y0 + 1), n, s.gain, s.offset, c1, grey.scale,
+                           box_s.data() + (x - box_x0), box_q.data() + (x - box_x0), box_cols);
+      }  // implicit barrier: the cells and box sums of this band are complete
+      const std::int64_t band_blocks = static_cast<std::int64_t>(row1 - row0) * g.cols;
 #pragma omp for schedule(dynamic, 4)
-      for (int col = 0; col < g.cols; ++col) {
+      for (std::int64_t b = 0; b < band_blocks; ++b) {
+        const int row = row0 + static_cast<int>(b / g.cols), col = static_cast<int>(b % g.cols);
         const std::ptrdiff_t i = static_cast<std::ptrdiff_t>(row) * g.cols + col;
         if (!is_active(i)) {
           out.u[2 * i] = out.u[2 * i + 1] = 0.0;
@@ -179,14 +227,13 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
         }
         std::fill(block_sums.begin(), block_sums.end(), 0.0);
         for (int p = 0; p < m; ++p)
-          for (int q = 0; q < m; ++q) {
-            const float* cell = cell_at(row + p, col + q);
-            for (std::size_t v = 0; v < cell_values; ++v) block_sums[v] += cell[v];
-          }
-        const RawCorrelation raw{block_sums.data(), window, c0, c1, grey.scale};
+          for (int q = 0; q < m; ++q) add_cell(cell_at(row + p, col + q), cell_values, block_sums.data());
+        const RawCorrelation raw{block_sums.data(), window, c0, c1, grey.scale,
+                                 band_boxes ? box_s.data() : nullptr, band_boxes ? box_q.data() : nullptr,
+                                 box_cols, box_x0, box_y0};
         matcher.match(ref, cur, g.x0 + col * step, g.y0 + row * step, 0, 0, s.search, out.u + 2 * i,
                       out.score + i, out.status + i, &raw);
-      }  // implicit barrier before the ring slot of this row is overwritten
+      }  // implicit barrier before the ring slots of this band are overwritten
     }
   }
 }

@@ -4,11 +4,14 @@
 #include <omp.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
+#include <memory>
 #include <stdexcept>
 #include <string>
 #include <vector>
 
+#include "blocking_barrier.hpp"
 #include "threads.hpp"
 
 namespace optistrain::match {
@@ -117,37 +120,55 @@ std::size_t match_propagate(const ImageView& ref, const ImageView& cur, const do
 
   const int threads = thread_count(settings.threads);
   std::size_t full_searches = 0;
-  std::vector<std::ptrdiff_t> batch;
+  std::vector<std::ptrdiff_t> batch, next;
   std::vector<std::uint8_t> fell_back, queued(n, 0);
-  bool seeding = true;
-  while (true) {
-    // The next batch: seeds, or every pending point touching a usable matched one. Points become
-    // usable only in the batch just done, so the pending neighbours of that batch's usable points
-    // are exactly that set (no scan of the whole grid per wave); sorted, as a scan would give them.
-    if (!seeding) {
-      std::vector<std::ptrdiff_t> next;
-      for (const std::ptrdiff_t b : batch) {
-        if (!usable(b)) continue;
-        grid.for_neighbours(b, [&](std::ptrdiff_t k) {
-          if (state[k] == kPending && !queued[k]) queued[k] = 1, next.push_back(k);
-        });
-      }
-      std::sort(next.begin(), next.end());
-      for (const std::ptrdiff_t k : next) queued[k] = 0;
-      batch.swap(next);
+  bool seeding = false, finished = false;
+  // The next batch: seeds, or every pending point touching a usable matched one. Points become
+  // usable only in the batch just done, so the pending neighbours of that batch's usable points
+  // are exactly that set (no scan of the whole grid per wave); sorted, as a scan would give them.
+  // Marks the batch just done first: within a wave every point sees the same earlier results.
+  auto next_batch = [&] {
+    for (std::size_t b = 0; b < batch.size(); ++b) state[batch[b]] = kDone, full_searches += fell_back[b];
+    next.clear();
+    for (const std::ptrdiff_t b : batch) {
+      if (!usable(b)) continue;
+      grid.for_neighbours(b, [&](std::ptrdiff_t k) {
+        if (state[k] == kPending && !queued[k]) queued[k] = 1, next.push_back(k);
+      });
     }
-    if (seeding || batch.empty()) {
-      batch = spread_seeds(grid, state, prop.seeds);  // start, or regions no wave can reach
-      if (batch.empty()) break;
-      seeding = true;
-    }
+    std::sort(next.begin(), next.end());
+    for (const std::ptrdiff_t k : next) queued[k] = 0;
+    batch.swap(next);
+    seeding = batch.empty();
+    if (seeding) batch = spread_seeds(grid, state, prop.seeds);  // start, or regions no wave can reach
+    finished = batch.empty();
     fell_back.assign(batch.size(), 0);
-    const std::ptrdiff_t m = static_cast<std::ptrdiff_t>(batch.size());
+  };
+  // One team for all the waves, so the threads are started and the matchers built once. The
+  // first thread chooses each batch, then all take chunks of it as they come (an atomic counter:
+  // which thread matches a point changes nothing in its result). They meet before and after every
+  // wave at a blocking barrier (OpenMP's own barriers spin: see blocking_barrier.hpp).
+  constexpr std::ptrdiff_t kChunk = 8;
+  std::atomic<std::ptrdiff_t> next_chunk{0};
+  std::unique_ptr<BlockingBarrier> meet;
 #pragma omp parallel num_threads(threads)
-    {
-      PointMatcher matcher(settings);
-#pragma omp for schedule(dynamic, 8)
-      for (std::ptrdiff_t b = 0; b < m; ++b) {
+  {
+#pragma omp single
+    meet = std::make_unique<BlockingBarrier>(omp_get_num_threads());  // the team's actual size
+    PointMatcher matcher(settings);
+    const bool chooser = omp_get_thread_num() == 0;
+    while (true) {
+      if (chooser) next_batch(), next_chunk.store(0, std::memory_order_relaxed);
+      meet->wait();  // every thread sees the new batch and `finished`
+      if (finished) break;
+      const std::ptrdiff_t m = static_cast<std::ptrdiff_t>(batch.size());
+      std::ptrdiff_t b0, b1;
+      auto take_chunk = [&] {
+        b0 = next_chunk.fetch_add(kChunk, std::memory_order_relaxed), b1 = std::min(m, b0 + kChunk);
+        return b0 < m;
+      };
+      while (take_chunk())
+      for (std::ptrdiff_t b = b0; b < b1; ++b) {
         const std::ptrdiff_t i = batch[b];
         double* u = out.u + 2 * i;
         const int x0 = origin[2 * i], y0 = origin[2 * i + 1];
@@ -175,10 +196,8 @@ std::size_t match_propagate(const ImageView& ref, const ImageView& cur, const do
         if (lscore > out.score[i] && lstatus == static_cast<std::uint8_t>(Status::ok))
           u[0] = lu[0], u[1] = lu[1], out.score[i] = lscore, out.status[i] = lstatus;
       }
+      meet->wait();  // the wave is complete before the next batch is chosen
     }
-    // Mark the batch only now: within a wave every point sees the same earlier results.
-    for (std::ptrdiff_t b = 0; b < m; ++b) state[batch[b]] = kDone, full_searches += fell_back[b];
-    seeding = false;
   }
   return full_searches;
 }
