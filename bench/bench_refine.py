@@ -86,14 +86,18 @@ def speed(repeats):
             out[strategy] = (len(u), t1 - t0, t2 - t1, t3 - t2, c1 - c0, c3 - c1, it[ok].mean(),
                              rms(u[ok] - synthetic.truth(fld, f.points[ok])))
         # End to end, as a user calls it: match(refine="icgn") with propagation, every step included
-        # (grey conversion, min_std, CSM seed, B-spline coefficients, IC-GN).
-        t0, c0 = time.perf_counter(), time.process_time()
-        f = optistrain.match(ref, cur, block=32, step=16, search=16, outliers=None, smooth=0, strategy="propagate",
-                             refine="icgn")
-        te, ce = time.perf_counter() - t0, time.process_time() - c0
-        ok = f.status == 0
-        walls.setdefault("e2e", []).append(te), cpus.setdefault("e2e", []).append(ce)
-        e2e = (te, ce, f.iterations[ok].mean(), rms(f.u[ok] - synthetic.truth(fld, f.points[ok])))
+        # (grey conversion, min_std, CSM seed, B-spline coefficients, IC-GN, the noise estimate, the
+        # retry of refused points), with the affine shape and with the default shape="auto" (which
+        # adds a quadratic pass over every converged subset).
+        e2e = {}
+        for shape in ("affine", "auto"):
+            t0, c0 = time.perf_counter(), time.process_time()
+            f = optistrain.match(ref, cur, block=32, step=16, search=16, outliers=None, smooth=0,
+                                 strategy="propagate", refine="icgn", shape=shape)
+            te, ce = time.perf_counter() - t0, time.process_time() - c0
+            ok = f.status == 0
+            walls.setdefault(shape, []).append(te), cpus.setdefault(shape, []).append(ce)
+            e2e[shape] = (te, ce, f.iterations[ok].mean(), rms(f.u[ok] - synthetic.truth(fld, f.points[ok])))
         t0, c0 = time.perf_counter(), time.process_time()
         flow = cv2.calcOpticalFlowFarneback(ref, cur, None, pyr_scale=0.5, levels=4, winsize=21, iterations=3,
                                             poly_n=7, poly_sigma=1.5, flags=0)
@@ -103,14 +107,17 @@ def speed(repeats):
             print(f"round {rep}: CSM {k}: n={v[0]} seed {v[1]:.3f} s wall ({v[4]:.3f} CPU), B-spline prefilter "
                   f"{v[2]:.3f} s, IC-GN {v[3]:.3f} s wall ({v[5]:.3f} CPU), total {v[1] + v[2] + v[3]:.3f} s; "
                   f"{v[6]:.2f} iterations/point, RMS {v[7]:.4f} px")
-        print(f"round {rep}: match(refine='icgn', strategy='propagate') end to end {e2e[0]:.3f} s wall ({e2e[1]:.3f} CPU); "
-              f"{e2e[2]:.2f} iterations/point, RMS {e2e[3]:.4f} px")
+        for shape, v in e2e.items():
+            print(f"round {rep}: match(refine='icgn', shape='{shape}', strategy='propagate') end to end {v[0]:.3f} s "
+                  f"wall ({v[1]:.3f} CPU); {v[2]:.2f} iterations/point, RMS {v[3]:.4f} px")
         print(f"round {rep}: Farneback {tf:.3f} s wall ({cf:.3f} CPU)")
     med = {k: (np.median(walls[k]), np.median(cpus[k])) for k in walls}
-    print(f"medians over {repeats} rounds: match(refine='icgn', propagate) {med['e2e'][0]:.3f} s wall "
-          f"({med['e2e'][1]:.3f} CPU), Farneback {med['farneback'][0]:.3f} s wall ({med['farneback'][1]:.3f} CPU): "
-          f"ratio {med['e2e'][0] / med['farneback'][0]:.2f} wall, {med['e2e'][1] / med['farneback'][1]:.2f} CPU; "
-          f"load average after {os.getloadavg()}")
+    fb = med["farneback"]
+    for shape in ("affine", "auto"):
+        print(f"medians over {repeats} rounds: match(refine='icgn', shape='{shape}', propagate) {med[shape][0]:.3f} s "
+              f"wall ({med[shape][1]:.3f} CPU), Farneback {fb[0]:.3f} s wall ({fb[1]:.3f} CPU): ratio "
+              f"{med[shape][0] / fb[0]:.2f} wall, {med[shape][1] / fb[1]:.2f} CPU")
+    print(f"load average after {os.getloadavg()}")
 
 
 def noise_scaling():

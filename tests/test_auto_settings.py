@@ -7,7 +7,7 @@ import numpy as np
 
 import optistrain
 from optistrain import synthetic
-from optistrain.analysis.noise import box_means
+from optistrain.analysis.noise import subset_statistics
 from conftest import rms
 
 GEOMETRY = dict(block=32, step=16, search=4, outliers=None)
@@ -54,10 +54,16 @@ def test_retry_recovers_refused_points_at_the_right_displacement():
     assert on.settings["refine_retry"] is True and off.settings["refine_retry"] is False
 
 
-def test_box_means_equal_a_literal_mean():
+def test_subset_statistics_equal_literal_ones():
+    """Each subset's mean, variance and mean half squared gradient (numpy's gradient of the whole
+    image), subsets at the image's edges clipped to it."""
     img = np.random.default_rng(0).normal(size=(40, 50))
-    centres = np.array([[10.5, 12.5], [30.0, 20.0], [2.0, 3.0]])
-    got = box_means(img, centres, 8)
-    for (x, y), value in zip(centres, got):
+    centres = np.array([[10.5, 12.5], [30.0, 20.0], [2.0, 3.0], [47.5, 38.5]])
+    mean, var, grad = subset_statistics(img, centres, 8)
+    gy, gx = np.gradient(img)
+    g2 = 0.5 * (gx * gx + gy * gy)
+    for k, (x, y) in enumerate(centres):
         x0, y0 = max(0, int(np.floor(x - 3.5 + 0.5))), max(0, int(np.floor(y - 3.5 + 0.5)))
-        np.testing.assert_allclose(value, img[y0:y0 + 8, x0:x0 + 8].mean(), rtol=1e-12)
+        window = (slice(y0, y0 + 8), slice(x0, x0 + 8))
+        np.testing.assert_allclose([mean[k], var[k], grad[k]], [img[window].mean(), img[window].var(), g2[window].mean()],
+                                   rtol=1e-12)

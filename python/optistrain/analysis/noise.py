@@ -36,8 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["AUTO_PREFILTER", "AUTO_SMOOTH", "NOISY_DISPLACEMENT", "NOISY_RATIO", "NoiseEstimate", "box_means",
-           "noise_estimate"]
+__all__ = ["AUTO_PREFILTER", "AUTO_SMOOTH", "MAX_SUBSETS", "NOISY_DISPLACEMENT", "NOISY_RATIO", "NoiseEstimate",
+           "noise_estimate", "subset_statistics"]
 
 # q above which the noise dominates the gradients and the prefilter is applied (module docstring).
 NOISY_RATIO = 1.0
@@ -50,6 +50,10 @@ AUTO_PREFILTER = 1.0
 # only blurs detail (Samples 1, 3, 5, 12: 0.001-0.006 px).
 NOISY_DISPLACEMENT = 0.01
 AUTO_SMOOTH = 0.5
+
+# Subsets the noise estimate looks at, at most (evenly spread over the refined ones): its figures
+# are medians, which a few thousand subsets give to well under a per cent.
+MAX_SUBSETS = 2048
 
 
 @dataclass(frozen=True)
@@ -83,17 +87,28 @@ class NoiseEstimate:
         return AUTO_SMOOTH if self.displacement > NOISY_DISPLACEMENT else 0.0
 
 
-def box_means(image: np.ndarray, centres: np.ndarray, block: int) -> np.ndarray:
-    """Mean of `image` over the `block` x `block` px square of each centre (x, y), by an integral
-    image (top-left pixel ``round(c - (block - 1) / 2)``, as the block grid; clipped to the image)."""
+def subset_statistics(image: np.ndarray, centres: np.ndarray, block: int):
+    """Mean, variance and mean of (gx^2 + gy^2) / 2 of `image` over the `block` x `block` px square of
+    each centre (x, y) (top-left pixel ``round(c - (block - 1) / 2)``, as the block grid; clipped to
+    the image), the gradient being numpy's (central differences, one-sided at the image's edges),
+    each from its own pixels and a 1 px border."""
     h, w = image.shape
-    s = np.zeros((h + 1, w + 1))
-    s[1:, 1:] = np.cumsum(np.cumsum(image, axis=0, dtype=np.float64), axis=1)
     x0 = np.clip(np.floor(centres[:, 0] - (block - 1) / 2 + 0.5).astype(np.int64), 0, w - 1)
     y0 = np.clip(np.floor(centres[:, 1] - (block - 1) / 2 + 0.5).astype(np.int64), 0, h - 1)
     x1, y1 = np.minimum(x0 + block, w), np.minimum(y0 + block, h)
-    total = s[y1, x1] - s[y0, x1] - s[y1, x0] + s[y0, x0]
-    return total / ((x1 - x0) * (y1 - y0))
+    out = np.empty((len(centres), 3))
+    for k in range(len(centres)):
+        bx0, by0 = max(0, x0[k] - 1), max(0, y0[k] - 1)
+        patch = np.asarray(image[by0:min(h, y1[k] + 1), bx0:min(w, x1[k] + 1)], dtype=np.float64)
+        inner = (slice(y0[k] - by0, y1[k] - by0), slice(x0[k] - bx0, x1[k] - bx0))
+        values = patch[inner]
+        if min(patch.shape) >= 2:
+            gy, gx = np.gradient(patch)
+            g2 = 0.5 * (gx[inner] ** 2 + gy[inner] ** 2)
+        else:  # a one-pixel-wide image: no gradient across it
+            g2 = np.zeros_like(values)
+        out[k] = values.mean(), values.var(), g2.mean()
+    return out[:, 0], out[:, 1], out[:, 2]
 
 
 def noise_estimate(ref: np.ndarray, centres: np.ndarray, block: int, zncc: np.ndarray,
@@ -116,12 +131,14 @@ def noise_estimate(ref: np.ndarray, centres: np.ndarray, block: int, zncc: np.nd
     pick = refined & np.isfinite(zncc)
     if not pick.any():
         return NoiseEstimate(float("nan"), float("nan"), float("nan"), 0)
-    img = np.asarray(ref, dtype=np.float64)
-    c = centres[pick]
-    mean = box_means(img, c, block)
-    var = np.maximum(box_means(img * img, c, block) - mean * mean, 0.0)
-    gy, gx = np.gradient(img)
-    grad = box_means(0.5 * (gx * gx + gy * gy), c, block)
+    # The estimates are medians: an even spread of at most MAX_SUBSETS subsets gives them, from the
+    # subsets' own pixels (full-image temporaries cost a large pair more than its IC-GN).
+    chosen = np.flatnonzero(pick)
+    if len(chosen) > MAX_SUBSETS:
+        chosen = chosen[np.linspace(0, len(chosen) - 1, MAX_SUBSETS).round().astype(np.int64)]
+    pick = np.zeros_like(pick)
+    pick[chosen] = True
+    mean, var, grad = subset_statistics(ref, centres[pick], block)
     noise_var = var * np.clip(1.0 - zncc[pick], 0.0, 1.0)
     signal = grad - noise_var / 2
     with np.errstate(divide="ignore", invalid="ignore"):
