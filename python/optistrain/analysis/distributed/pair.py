@@ -5,8 +5,9 @@ crops of the two images that cover its blocks and search windows, never the whol
 The result equals ``core.match_grid`` (or ``core.match_points`` with search centres) on the whole
 images bit for bit: every point's search reads only pixels inside its crop or outside the image
 (where the crop's edge is the image's), positions are integers, and a grid tile subtracts the whole
-grid's grey levels (``core.grid_grey_levels``). Everything else of ``match`` (prefilter,
-undistortion, brightness map, IC-GN refinement, outliers, smoothing) runs on the client.
+grid's grey levels (``core.grid_grey_levels``). IC-GN is tiled the same way (:mod:`.pair_refine`);
+everything else of ``match`` (prefilter, undistortion, brightness map, the noise estimate,
+outliers, smoothing) runs on the client.
 
 The crops travel inside their tasks rather than scattered: a task then holds all it needs, so
 when a worker dies Dask runs its tasks again elsewhere (scattered data would be lost with it,
