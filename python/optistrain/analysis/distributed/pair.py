@@ -26,7 +26,7 @@ from ...native import core, struct_fields
 from .pair_tasks import csm_tile
 from .tiles import default_tiles, grid_tiles
 
-__all__ = ["CROP_MARGIN", "MAX_TASK_BYTES", "match_in_tiles"]
+__all__ = ["CROP_MARGIN", "MAX_TASK_BYTES", "bounded_results", "match_in_tiles"]
 
 # Pixels a crop extends beyond its blocks' search windows: the image-shift refinement resamples
 # a block (+1 px border, 4-tap Keys kernel) at up to about 2 px from the integer peak.
@@ -64,8 +64,6 @@ def match_in_tiles(client, ref: np.ndarray, cur: np.ndarray, centres: np.ndarray
         Number of tiles (default: 4 per worker thread); raised where needed to keep each task's
         crops under :data:`MAX_TASK_BYTES`.
     """
-    from distributed import as_completed  # optional dependency: only with a client
-
     rows, cols = grid_shape
     n = rows * cols
     block, search = settings.block, settings.search
@@ -77,7 +75,6 @@ def match_in_tiles(client, ref: np.ndarray, cur: np.ndarray, centres: np.ndarray
     u, score, status = np.empty((n, 2)), np.empty(n), np.empty(n, dtype=np.uint8)
     smallest = math.ceil((ref.nbytes + cur.nbytes) / MAX_TASK_BYTES)
     rectangles = grid_tiles(rows, cols, max(tiles or default_tiles(client, n), smallest))
-    window = IN_FLIGHT_PER_THREAD * max(1, sum(client.nthreads().values()))
 
     def submit(k: int):
         r, c = rectangles[k]
@@ -92,19 +89,34 @@ def match_in_tiles(client, ref: np.ndarray, cur: np.ndarray, centres: np.ndarray
         else:
             geometry = dict(kind="points", centres=np.ascontiguousarray(centres[index] - (x0, y0)),
                             search_centres=np.ascontiguousarray(search_centres[index]), active=part)
-        future = client.submit(csm_tile, crops, geometry, fields, grey, pure=False, retries=RETRIES)
-        tile_of[future.key] = index
+        return client.submit(csm_tile, crops, geometry, fields, grey, pure=False, retries=RETRIES), index
+
+    for index, result in bounded_results(client, len(rectangles), submit):
+        u[index], score[index], status[index] = result
+    return u, score, status
+
+
+def bounded_results(client, count: int, submit):
+    """Run ``submit(k)`` for k in ``range(count)`` (each returns (future, tag)) with at most
+    :data:`IN_FLIGHT_PER_THREAD` tasks per worker thread in flight, which bounds the memory their
+    crops hold; yields (tag, result) as the tasks complete."""
+    from distributed import as_completed  # optional dependency: only with a client
+
+    window = IN_FLIGHT_PER_THREAD * max(1, sum(client.nthreads().values()))
+    tags: dict[str, object] = {}
+
+    def start(k: int):
+        future, tag = submit(k)
+        tags[future.key] = tag
         return future
 
-    tile_of: dict[str, np.ndarray] = {}
-    queue = list(range(len(rectangles)))
-    running = as_completed([submit(queue.pop(0)) for _ in range(min(window, len(queue)))])
+    following = iter(range(count))
+    running = as_completed([start(k) for _, k in zip(range(window), following)])
     for future in running:
-        index = tile_of.pop(future.key)
-        u[index], score[index], status[index] = future.result()
-        if queue:
-            running.add(submit(queue.pop(0)))
-    return u, score, status
+        k = next(following, None)
+        if k is not None:
+            running.add(start(k))
+        yield tags.pop(future.key), future.result()
 
 
 def _crop(shape: tuple[int, int], origins: np.ndarray, block: int, search: int,

@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from ...native import core, struct_fields
-from .pair import IN_FLIGHT_PER_THREAD, MAX_TASK_BYTES, RETRIES
+from .pair import MAX_TASK_BYTES, RETRIES, bounded_results
 from .pair_tasks import icgn_tile
 from .tiles import default_tiles, grid_tiles
 
@@ -62,8 +62,6 @@ def refine_in_tiles(client, ref: np.ndarray, spline: core.BSplineImage, centres:
     params (n, 12), iterations (n,), zncc (n,), outcome (n,)
         As ``core.refine_points`` on the whole images.
     """
-    from distributed import as_completed  # optional dependency: only with a client
-
     if spline.origin != (0, 0) or (spline.height, spline.width) != ref.shape:
         raise ValueError("refine_in_tiles needs the whole current image's B-spline coefficients")
     rows, cols = grid_shape
@@ -76,7 +74,6 @@ def refine_in_tiles(client, ref: np.ndarray, spline: core.BSplineImage, centres:
     fields = struct_fields(settings)
     smallest = math.ceil(2 * ref.nbytes / MAX_TASK_BYTES)
     rectangles = grid_tiles(rows, cols, max(tiles or default_tiles(client, n), smallest))
-    window = IN_FLIGHT_PER_THREAD * max(1, sum(client.nthreads().values()))
 
     def submit(k: int):
         r, c = rectangles[k]
@@ -91,17 +88,10 @@ def refine_in_tiles(client, ref: np.ndarray, spline: core.BSplineImage, centres:
         future = client.submit(icgn_tile, crops, (x0, y0), spline.scale, np.ascontiguousarray(at),
                                np.ascontiguousarray(seeds[index]), np.ascontiguousarray(active[index]), fields,
                                pure=False, retries=RETRIES)
-        tile_of[future.key] = index
-        return future
+        return future, index
 
-    tile_of: dict[str, np.ndarray] = {}
-    queue = list(range(len(rectangles)))
-    running = as_completed([submit(queue.pop(0)) for _ in range(min(window, len(queue)))])
-    for future in running:
-        index = tile_of.pop(future.key)
-        params[index], iterations[index], zncc[index], outcome[index] = future.result()
-        if queue:
-            running.add(submit(queue.pop(0)))
+    for index, result in bounded_results(client, len(rectangles), submit):
+        params[index], iterations[index], zncc[index], outcome[index] = result
 
     # Points that left their crop: again on the whole images (the crop's edge is not the image's).
     again = np.flatnonzero(outcome == int(core.RefineOutcome.outside))
