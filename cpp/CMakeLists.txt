@@ -16,6 +16,7 @@ add_library(optistrain_core STATIC
   src/refine/bspline.cpp
   src/refine/icgn.cpp
   src/refine/affine_avx512.cpp
+  src/refine/quadratic_avx512.cpp
 )
 target_include_directories(optistrain_core PUBLIC include PRIVATE src)
 target_include_directories(optistrain_core SYSTEM PRIVATE ${CERES_INCLUDE_DIR})

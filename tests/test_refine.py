@@ -319,16 +319,58 @@ def test_noisy_images_warn_towards_prefilter():
 @pytest.mark.skipif(bool(__import__("os").environ.get("OPTISTRAIN_PORTABLE_KERNELS")),
                     reason="already running the portable kernels")
 def test_portable_kernels_pass_the_same_tests():
-    """Where the CPU has AVX-512 the affine passes run cpp/src/refine/affine_avx512.cpp; the portable
-    loops (other CPUs) are checked by running the literal-step, sweep, lighting, deformation and
-    thread-count tests again with OPTISTRAIN_PORTABLE_KERNELS=1 (read once, when the core loads)."""
+    """Where the CPU has AVX-512 the affine and quadratic passes run cpp/src/refine/*_avx512.cpp; the
+    portable loops (other CPUs) are checked by running the literal-step, sweep, lighting,
+    deformation, thread-count and quadratic tests again with OPTISTRAIN_PORTABLE_KERNELS=1 (read
+    once, when the core loads)."""
     import os
     import subprocess
     import sys
 
     env = {**os.environ, "OPTISTRAIN_PORTABLE_KERNELS": "1"}
-    keys = "literal or sweep or brightness or deformation or thread_count"
+    keys = "literal or sweep or brightness or deformation or thread_count or quadratic"
     run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", __file__, "-k", keys],
                          env=env, capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-2000:]
     assert " passed" in run.stdout and "skipped" not in run.stdout.split("\n")[-2], run.stdout[-500:]
+
+
+_QUADRATIC_RUN = """
+import sys
+import numpy as np
+from optistrain import synthetic
+from optistrain.analysis.refinement import refine_icgn, refine_settings
+field = synthetic.Sinusoid(1.5, 120.0, axis="x", component="y")
+ref, cur = (a.astype(np.float32) for a in synthetic.pair((320, 320), field, noise=1.0, seed=8))
+c = np.arange(24.0, 300.0, 16.0)
+centres = np.stack(np.meshgrid(c, c), -1).reshape(-1, 2)
+u, status = synthetic.truth(field, centres) + 0.2, np.zeros(len(centres), np.uint8)
+for block in (32, 21):
+    s = refine_settings(block, shape="quadratic", threads=2)
+    _, it, zncc, params = refine_icgn(ref, cur, centres, u.copy(), status.copy(), s)
+    np.save(sys.argv[1] + f"_{block}.npy", np.column_stack([params, it, zncc]))
+"""
+
+
+@pytest.mark.skipif(bool(__import__("os").environ.get("OPTISTRAIN_PORTABLE_KERNELS")),
+                    reason="compares against the portable kernels itself")
+def test_quadratic_avx512_pass_equals_the_portable_one(tmp_path):
+    """The AVX-512 quadratic passes (moment sums, single-precision taps) against the portable
+    generic 12-parameter loops (OPTISTRAIN_PORTABLE_KERNELS=1), on a curved (sinusoidal) field: the same
+    outcomes and iteration counts, parameters within 1e-5 px (measured 2e-7 px). On a CPU without
+    AVX-512 both runs take the portable loops and agree exactly."""
+    import os
+    import subprocess
+    import sys
+
+    for name, env in (("avx", {}), ("portable", {"OPTISTRAIN_PORTABLE_KERNELS": "1"})):
+        run = subprocess.run([sys.executable, "-c", _QUADRATIC_RUN, str(tmp_path / name)],
+                             env={**os.environ, **env}, capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr[-2000:]
+    for block in (32, 21):
+        a, b = (np.load(tmp_path / f"{name}_{block}.npy") for name in ("avx", "portable"))
+        assert (a[:, 12] > 0).mean() > 0.9                     # refined (iterations)
+        np.testing.assert_array_equal(a[:, 12], b[:, 12])      # the same iterations
+        np.testing.assert_allclose(a[:, :2], b[:, :2], atol=1e-5, rtol=0)
+        np.testing.assert_allclose(a[:, 2:6], b[:, 2:6], atol=1e-6, rtol=0)
+        np.testing.assert_allclose(a[:, 6:12], b[:, 6:12], atol=1e-7, rtol=0)

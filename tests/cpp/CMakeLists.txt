@@ -12,6 +12,7 @@ set(OPTISTRAIN_CPP_TESTS
   test_filters
   test_refine
   test_affine_avx512
+  test_quadratic_avx512
 )
 foreach(name IN LISTS OPTISTRAIN_CPP_TESTS)
   add_executable(${name} ${name}.cpp)
@@ -19,5 +20,6 @@ foreach(name IN LISTS OPTISTRAIN_CPP_TESTS)
   target_compile_options(${name} PRIVATE -Wall -Wextra)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60)
 endforeach()
-# The AVX-512 kernels' test calls the core's internal header (cpp/src/refine/affine_avx512.hpp).
+# The AVX-512 kernels' tests call the core's internal headers (cpp/src/refine/*_avx512.hpp).
 target_include_directories(test_affine_avx512 PRIVATE ${PROJECT_SOURCE_DIR}/cpp/src)
+target_include_directories(test_quadratic_avx512 PRIVATE ${PROJECT_SOURCE_DIR}/cpp/src)

@@ -23,6 +23,7 @@
 
 #include "clones.hpp"
 #include "refine/affine_avx512.hpp"
+#include "refine/quadratic_avx512.hpp"
 #include "threads.hpp"
 
 namespace optistrain::refine {
@@ -86,7 +87,8 @@ struct Subset {
 };
 
 // The generic kernels, for any number of parameters P, straight from the definitions: the build
-// uses them for the second-order shape (P = 12); the affine shape (P = 6) has the faster moment
+// uses them for the second-order shape (P = 12) where the CPU lacks AVX-512 (elsewhere
+// quadratic_avx512.cpp's moment passes run); the affine shape (P = 6) has the faster moment
 // kernels below, which tests/test_refine.py checks against a literal implementation.
 // Builds f~ (returns sum f~^2), J, the lower triangle of H and the sums of J and J f~ over the subset.
 template <int P>
@@ -328,9 +330,40 @@ double prepare6(const ImageView& ref, const Subset& q, double* ft, double* J, do
   affine_from_moments(m, H, sJ, sJf);
   return ff;
 }
-OPTISTRAIN_CLONES double prepare12(const ImageView& ref, const Subset& q, double* ft, double* J, double* H,
-                                   double* sJ, double* sJf) {
+OPTISTRAIN_CLONES double prepare12_portable(const ImageView& ref, const Subset& q, double* ft, double* J, double* H,
+                                            double* sJ, double* sJf) {
   return prepare_impl<12>(ref, q, ft, J, H, sJ, sJf);
+}
+
+// The lower triangle of the 12 x 12 H, sum J and sum J f~ from detail::prepare_quadratic_avx512's
+// moments: J = (gx phi, gy phi), phi_m = c_m dx^p_m dy^q_m.
+inline void quadratic_from_moments(const double* m, double* H, double* sJ, double* sJf) {
+  static constexpr int px[6] = {0, 1, 0, 2, 1, 0}, qy[6] = {0, 0, 1, 0, 1, 2};
+  static constexpr double c[6] = {1.0, 1.0, 1.0, 0.5, 1.0, 0.5};
+  using detail::monomial;
+  for (int a = 0; a < 12; ++a) {
+    const int i = a % 6;
+    for (int b = 0; b <= a; ++b) {
+      const int j = b % 6;
+      const int w = a < 6 ? 0 : (b < 6 ? 1 : 2);  // a >= b: (gx, gx), (gy, gx) or (gy, gy)
+      H[a * 12 + b] = c[i] * c[j] * m[detail::kQuadWeights + detail::kMonomials * w + monomial(px[i] + px[j], qy[i] + qy[j])];
+    }
+    const int g = a < 6 ? 0 : detail::kMonomials2;  // gx or gy
+    sJ[a] = c[i] * m[detail::kQuadGx + g + monomial(px[i], qy[i])];
+    sJf[a] = c[i] * m[detail::kQuadGxF + g + monomial(px[i], qy[i])];
+  }
+}
+
+// The quadratic reference pass: by detail::prepare_quadratic_avx512 where the CPU has AVX-512 (J
+// then holds only the gx and gy planes), else by the generic loop.
+double prepare12(const ImageView& ref, const Subset& q, double* ft, double* J, double* H, double* sJ, double* sJf) {
+  if (!detail::have_avx512()) return prepare12_portable(ref, q, ft, J, H, sJ, sJf);
+  const std::size_t n = static_cast<std::size_t>(q.N) * q.N;
+  double m[detail::kQuadMoments];
+  const double ff =
+      detail::prepare_quadratic_avx512(ref.row(q.y0) + q.x0, ref.stride, q.N, q.dx0, q.dy0, ft, J, J + n, m);
+  quadratic_from_moments(m, H, sJ, sJf);
+  return ff;
 }
 OPTISTRAIN_CLONES bool sample6_portable(const BSplineImage& cur, const Subset& q, const Warp& w, const double* ft,
                                         const double* J, double* sums) {
@@ -356,9 +389,21 @@ bool sample6(const BSplineImage& cur, const Subset& q, const Warp& w, const doub
   detail::sample_affine_avx512(pass, sums);
   return true;
 }
-OPTISTRAIN_CLONES bool sample12(const BSplineImage& cur, const Subset& q, const Warp& w, const double* ft,
-                                const double* J, double* sums) {
+OPTISTRAIN_CLONES bool sample12_portable(const BSplineImage& cur, const Subset& q, const Warp& w, const double* ft,
+                                         const double* J, double* sums) {
   return sample_impl<12>(cur, q, w, ft, J, sums);
+}
+// The quadratic sampling pass: by detail::sample_quadratic_avx512 where the CPU has AVX-512, else
+// by the generic loop.
+bool sample12(const BSplineImage& cur, const Subset& q, const Warp& w, const double* ft, const double* J,
+              double* sums) {
+  if (!detail::have_avx512()) return sample12_portable(cur, q, w, ft, J, sums);
+  const std::size_t n = static_cast<std::size_t>(q.N) * q.N;
+  const detail::QuadraticPass pass{cur.coefficients(), cur.width(), cur.height(), cur.origin_x(), cur.origin_y(),
+                                   q.N, q.dx0, q.dy0, q.cx + w.a[0], q.cy + w.b[0],
+                                   {w.a[1], w.a[2], w.a[3], w.a[4], w.a[5]}, {w.b[1], w.b[2], w.b[3], w.b[4], w.b[5]},
+                                   ft, J, J + n};
+  return detail::sample_quadratic_avx512(pass, sums);
 }
 
 template <int P>
