@@ -22,6 +22,10 @@
 
 namespace optistrain::refine::detail::avx512 {
 
+// Internal linkage: each pass's file gets its own copy, inlined or called directly (with external
+// linkage the shared library would call the non-inlined ones through its PLT).
+namespace {
+
 constexpr int kMaxColumnSpan = 28;  // ix_max - ix_min + 4 taps must fit the 32 loaded floats
 constexpr int kMaxRowSpan = 4;      // iy_max - iy_min: at most 8 coefficient rows per chunk
 
@@ -126,6 +130,8 @@ OPTISTRAIN_AVX512 inline void split(__m512d x, __m256i& i, __m256& t) {
 OPTISTRAIN_AVX512 inline __m512d load8(const float* p, __mmask8 k) {
   return _mm512_cvtps_pd(_mm256_maskz_loadu_ps(k, p));
 }
+
+}  // namespace
 
 }  // namespace optistrain::refine::detail::avx512
 
