@@ -12,7 +12,6 @@
 #include <stdexcept>
 #include <string>
 
-#include "clones.hpp"
 #include "threads.hpp"
 
 namespace optistrain::refine {
@@ -58,40 +57,7 @@ void prefilter_lines(double* c, int n) {
     for (int l = 0; l < L; ++l) c[k * L + l] = z * (c[(k + 1) * L + l] - c[k * L + l]);
 }
 
-// Lines filtered side by side: each recursion step is one dependent multiply-add per line, so
-// the lanes of several vectors hide its latency; 16 columns are also one 64-byte cache line of the
-// float coefficients.
-constexpr int kLanes = 16;
-
-// Rows y0 .. y0 + m - 1 (m <= kLanes) of `image`, clamped to [lo, hi] and times `scale`,
-// prefiltered into the same rows of `c` through the interleaved scratch `lines`
-// (width x kLanes; lanes past m are zero and not kept). Compiled per instruction set.
-OPTISTRAIN_CLONES void filter_rows(const ImageView& image, int y0, int m, float lo, float hi, double scale,
-                                   double* lines, float* c) {
-  const int width = image.width;
-  if (m < kLanes) std::fill(lines, lines + static_cast<std::size_t>(width) * kLanes, 0.0);
-  for (int l = 0; l < m; ++l) {
-    const float* src = image.row(y0 + l);
-    for (int x = 0; x < width; ++x)
-      lines[static_cast<std::size_t>(x) * kLanes + l] = std::min(std::max(src[x], lo), hi) * scale;  // power of two: exact
-  }
-  prefilter_lines<kLanes>(lines, width);
-  for (int l = 0; l < m; ++l) {
-    float* dst = c + static_cast<std::ptrdiff_t>(y0 + l) * width;
-    for (int x = 0; x < width; ++x) dst[x] = static_cast<float>(lines[static_cast<std::size_t>(x) * kLanes + l]);
-  }
-}
-
-// Columns x0 .. x0 + m - 1 (m <= kLanes) of the width x height coefficients `c`, in place, through
-// `lines` (height x kLanes). Compiled per instruction set.
-OPTISTRAIN_CLONES void filter_columns(float* c, std::ptrdiff_t width, int height, int x0, int m, double* lines) {
-  if (m < kLanes) std::fill(lines, lines + static_cast<std::size_t>(height) * kLanes, 0.0);
-  for (int y = 0; y < height; ++y)
-    for (int j = 0; j < m; ++j) lines[static_cast<std::size_t>(y) * kLanes + j] = c[y * width + x0 + j];
-  prefilter_lines<kLanes>(lines, height);
-  for (int y = 0; y < height; ++y)
-    for (int j = 0; j < m; ++j) c[y * width + x0 + j] = static_cast<float>(lines[static_cast<std::size_t>(y) * kLanes + j]);
-}
+constexpr int kLanes = 8;  // lines filtered side by side
 
 }  // namespace
 
@@ -159,15 +125,34 @@ void BSplineImage::prepare(const ImageView& image, int threads) {
   const double scale = scale_;
 #pragma omp parallel num_threads(nt)
   {
-    // Rows, kLanes at a time (interleaved), then columns in strips of kLanes, whose samples are
-    // contiguous in memory as read.
+    // Rows, kLanes at a time (interleaved; lanes past the last row stay zero and are not kept).
     std::vector<double> lines(static_cast<std::size_t>(std::max(width_, height_)) * kLanes);
 #pragma omp for schedule(static)
-    for (int y0 = 0; y0 < height_; y0 += kLanes)
-      filter_rows(image, y0, std::min(kLanes, height_ - y0), lo, hi, scale, lines.data(), c_.data());
+    for (int y0 = 0; y0 < height_; y0 += kLanes) {
+      const int m = std::min(kLanes, height_ - y0);
+      if (m < kLanes) std::fill(lines.begin(), lines.end(), 0.0);
+      for (int l = 0; l < m; ++l) {
+        const float* src = image.row(y0 + l);
+        for (int x = 0; x < width_; ++x)
+          lines[static_cast<std::size_t>(x) * kLanes + l] = std::min(std::max(src[x], lo), hi) * scale;  // power of two: exact
+      }
+      prefilter_lines<kLanes>(lines.data(), width_);
+      for (int l = 0; l < m; ++l) {
+        float* dst = c_.data() + (y0 + l) * w;
+        for (int x = 0; x < width_; ++x) dst[x] = static_cast<float>(lines[static_cast<std::size_t>(x) * kLanes + l]);
+      }
+    }
+    // Columns in strips of kLanes, whose samples are contiguous in memory as read.
 #pragma omp for schedule(static)
-    for (int x0 = 0; x0 < width_; x0 += kLanes)
-      filter_columns(c_.data(), w, height_, x0, std::min(kLanes, width_ - x0), lines.data());
+    for (int x0 = 0; x0 < width_; x0 += kLanes) {
+      const int m = std::min(kLanes, width_ - x0);
+      if (m < kLanes) std::fill(lines.begin(), lines.end(), 0.0);
+      for (int y = 0; y < height_; ++y)
+        for (int j = 0; j < m; ++j) lines[static_cast<std::size_t>(y) * kLanes + j] = c_[y * w + x0 + j];
+      prefilter_lines<kLanes>(lines.data(), height_);
+      for (int y = 0; y < height_; ++y)
+        for (int j = 0; j < m; ++j) c_[y * w + x0 + j] = static_cast<float>(lines[static_cast<std::size_t>(y) * kLanes + j]);
+    }
   }
 }
 
