@@ -354,7 +354,7 @@ for block in (32, 21):
 
 @pytest.mark.skipif(bool(__import__("os").environ.get("OPTISTRAIN_PORTABLE_KERNELS")),
                     reason="compares against the portable kernels itself")
-def test_quadratic_avx512_pass_equals_the_portable_one(tmp_path):
+def test_avx512_second_order_pass_equals_the_portable_one(tmp_path):
     """The AVX-512 quadratic passes (moment sums, single-precision taps) against the portable
     generic 12-parameter loops (OPTISTRAIN_PORTABLE_KERNELS=1), on a curved (sinusoidal) field: the same
     outcomes and iteration counts, parameters within 1e-5 px (measured 4.3e-7 px). On a CPU without
