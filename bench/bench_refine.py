@@ -137,28 +137,31 @@ def noise_scaling():
         print(f"| {sigma:.1f} | {r:.5f} | {r / np.sqrt(sigma ** 2 + 1 / 12):.5f} |")
 
 
-def cost_split(repeats=5):
-    """Single-thread IC-GN cost per subset pixel: one call capped at 1 iteration (prepare + one
-    sampling pass) against one capped at 3; the difference per extra iteration is the sampling pass."""
+def cost_split(repeats=5, shapes=("affine", "quadratic")):
+    """Single-thread IC-GN cost per subset pixel, per shape function: one call capped at 1 iteration
+    (prepare + one sampling pass) against one capped at 3; the difference per extra iteration is the
+    sampling pass."""
     fld = synthetic.Translation(5.3, -2.7)
     ref, cur = synthetic.pair((1024, 1024), field=fld, noise=1.0, seed=1)
     r32, spline = ref.astype(np.float32), _core.BSplineImage(cur.astype(np.float32))
     for block in (16, 32, 48):
         f = optistrain.match(ref, cur, block=block, step=16, search=8, outliers=None, smooth=0, shift_iterations=0,
                              refine=None)   # the CSM seed only
-        cost = {}
-        for cap in (1, 3):
-            s = refine_settings(block, min_std=f.settings["min_std"], threads=1, max_iterations=cap)
-            times = []
-            for _ in range(repeats):
-                u, st = f.u.copy(), f.status.copy()
-                t0 = time.perf_counter()
-                _, it, _, _ = refine_icgn(r32, spline, f.points, u, st, s)
-                times.append(time.perf_counter() - t0)
-            cost[cap] = (np.median(times) / len(u) / block ** 2 * 1e9, it.mean())
-        per_pass = (cost[3][0] - cost[1][0]) / (cost[3][1] - cost[1][1])
-        print(f"block {block}: prepare + 1 pass {cost[1][0]:.1f} ns/px -> prepare {cost[1][0] - per_pass:.1f} ns/px, "
-              f"sampling pass {per_pass:.1f} ns/px (1 thread, median of {repeats})")
+        for shape in shapes:
+            cost = {}
+            for cap in (1, 3):
+                s = refine_settings(block, shape=shape, min_std=f.settings["min_std"], threads=1, max_iterations=cap)
+                times = []
+                for _ in range(repeats):
+                    u, st = f.u.copy(), f.status.copy()
+                    t0 = time.process_time()
+                    _, it, _, _ = refine_icgn(r32, spline, f.points, u, st, s)
+                    times.append(time.process_time() - t0)
+                cost[cap] = (np.median(times) / len(u) / block ** 2 * 1e9, it.mean())
+            per_pass = (cost[3][0] - cost[1][0]) / (cost[3][1] - cost[1][1])
+            print(f"block {block}, {shape}: prepare + 1 pass {cost[1][0]:.1f} ns/px -> prepare "
+                  f"{cost[1][0] - per_pass:.1f} ns/px, sampling pass {per_pass:.1f} ns/px (1 thread, CPU, median of "
+                  f"{repeats})")
 
 
 if __name__ == "__main__":
