@@ -137,16 +137,23 @@ def noise_scaling():
         print(f"| {sigma:.1f} | {r:.5f} | {r / np.sqrt(sigma ** 2 + 1 / 12):.5f} |")
 
 
-def cost_split(repeats=5, shapes=("affine", "quadratic")):
+def cost_split(repeats=5, shapes=("affine", "quadratic"), size=(1024, 1024), blocks=(16, 32, 48)):
     """Single-thread IC-GN cost per subset pixel, per shape function: one call capped at 1 iteration
     (prepare + one sampling pass) against one capped at 3; the difference per extra iteration is the
-    sampling pass."""
+    sampling pass. `size` (rows, cols): the pair; with block 64 (track's default at 24 Mpx) the grid
+    step is 32, as there, else 16. Also the B-spline prefilter of the current image (1 thread)."""
     fld = synthetic.Translation(5.3, -2.7)
-    ref, cur = synthetic.pair((1024, 1024), field=fld, noise=1.0, seed=1)
-    r32, spline = ref.astype(np.float32), _core.BSplineImage(cur.astype(np.float32))
-    for block in (16, 32, 48):
-        f = optistrain.match(ref, cur, block=block, step=16, search=8, outliers=None, smooth=0, shift_iterations=0,
-                             refine=None)   # the CSM seed only
+    ref, cur = synthetic.pair(size, field=fld, noise=1.0, seed=1)
+    r32, c32 = ref.astype(np.float32), cur.astype(np.float32)
+    times = []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        spline = _core.BSplineImage(c32, 1)
+        times.append(time.process_time() - t0)
+    print(f"{size[1]} x {size[0]}: B-spline prefilter {np.median(times):.3f} s CPU (1 thread, median of {repeats})")
+    for block in blocks:
+        f = optistrain.match(ref, cur, block=block, step=32 if block >= 64 else 16, search=8, outliers=None, smooth=0,
+                             shift_iterations=0, refine=None)   # the CSM seed only
         for shape in shapes:
             cost = {}
             for cap in (1, 3):
@@ -159,7 +166,7 @@ def cost_split(repeats=5, shapes=("affine", "quadratic")):
                     times.append(time.process_time() - t0)
                 cost[cap] = (np.median(times) / len(u) / block ** 2 * 1e9, it.mean())
             per_pass = (cost[3][0] - cost[1][0]) / (cost[3][1] - cost[1][1])
-            print(f"block {block}, {shape}: prepare + 1 pass {cost[1][0]:.1f} ns/px -> prepare "
+            print(f"block {block} ({len(u)} points), {shape}: prepare + 1 pass {cost[1][0]:.1f} ns/px -> prepare "
                   f"{cost[1][0] - per_pass:.1f} ns/px, sampling pass {per_pass:.1f} ns/px (1 thread, CPU, median of "
                   f"{repeats})")
 
@@ -169,6 +176,10 @@ if __name__ == "__main__":
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--split", action="store_true", help="only the per-pixel cost split of IC-GN")
+    ap.add_argument("--split-size", type=int, nargs=2, default=(1024, 1024), metavar=("ROWS", "COLS"),
+                    help="the pair of --split (e.g. 4000 6000 with --split-blocks 64: track's 24 Mpx case)")
+    ap.add_argument("--split-blocks", type=int, nargs="+", default=(16, 32, 48))
+    ap.add_argument("--split-shapes", nargs="+", default=("affine", "quadratic"))
     ap.add_argument("--noise", action="store_true", help="only the sweep RMS against the noise level")
     ap.add_argument("--speed", action="store_true", help="only the 2048 px speed case")
     args = ap.parse_args()
@@ -176,7 +187,7 @@ if __name__ == "__main__":
         speed(args.repeats)
         raise SystemExit
     if args.split:
-        cost_split()
+        cost_split(shapes=tuple(args.split_shapes), size=tuple(args.split_size), blocks=tuple(args.split_blocks))
         raise SystemExit
     if args.noise:
         noise_scaling()
