@@ -367,6 +367,7 @@ def test_avx512_second_order_pass_equals_the_portable_one(tmp_path):
         run = subprocess.run([sys.executable, "-c", _QUADRATIC_RUN, str(tmp_path / name)],
                              env={**os.environ, **env}, capture_output=True, text=True, timeout=300)
         assert run.returncode == 0, run.stderr[-2000:]
+    avx512 = _cpu_has_avx512()
     for block in (32, 21):
         a, b = (np.load(tmp_path / f"{name}_{block}.npy") for name in ("avx", "portable"))
         assert (a[:, 12] > 0).mean() > 0.9                     # refined (iterations)
@@ -374,3 +375,15 @@ def test_avx512_second_order_pass_equals_the_portable_one(tmp_path):
         np.testing.assert_allclose(a[:, :2], b[:, :2], atol=1e-5, rtol=0)
         np.testing.assert_allclose(a[:, 2:6], b[:, 2:6], atol=1e-6, rtol=0)
         np.testing.assert_allclose(a[:, 6:12], b[:, 6:12], atol=1e-7, rtol=0)
+        if avx512:   # the variable did select the other path (single- against double-precision taps)
+            assert not np.array_equal(a[:, :12], b[:, :12])
+
+
+def _cpu_has_avx512() -> bool:
+    """What the core's dispatch asks for (affine_avx512.cpp: have_avx512), from /proc/cpuinfo."""
+    try:
+        with open("/proc/cpuinfo") as info:
+            flags = next(line for line in info if line.startswith("flags")).split()
+    except (OSError, StopIteration):
+        return False
+    return all(f in flags for f in ("avx512f", "avx512dq", "avx512bw", "avx512vl", "avx2", "fma"))
