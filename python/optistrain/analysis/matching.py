@@ -4,7 +4,6 @@ the settings against the images, calls the core and assembles the :class:`~optis
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 
 import numpy as np
@@ -20,7 +19,7 @@ from .filters import replace_outliers_arrays, smooth_arrays
 from .grid import block_grid, default_block, inside_roi
 from .images import as_pair, as_roi, brightness_map, float32_scale, prefilter as gaussian_prefilter
 from .masks import blocks_touching, mask_of, match_margin, prepare_mask, usable_pixels
-from .noise import AUTO_PREFILTER, field_roughness, noise_estimate, prefilter_lowers_roughness
+from .noise import AUTO_PREFILTER, noise_estimate
 from .recovery import retry_from_neighbours
 from .shape_choice import raise_order_where_structured
 from .refinement import refine_icgn, refine_struct_for, warn_if_refinement_struggles
@@ -147,36 +146,13 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
         return _match(ref, cur, s, **geometry)[0]
     # prefilter = None: match unfiltered, measure the noise from IC-GN's ZNCC, and match again
     # with the prefilter where the noise dominates the speckle's gradients (analysis/noise.py).
-    # Where it does not, the prefiltered result is kept if its field comes out smoother (analysis/noise.py).
     field, noise = _match(ref, cur, s.replace(prefilter=0.0), warn=False, **geometry)
-    if noise is None:
-        return field
-    filtered, probe = _match(ref, cur, s.replace(prefilter=AUTO_PREFILTER), warn=False, **geometry)
-    filled = 0
-    if noise.noisy or prefilter_lowers_roughness(noise, probe):
-        field = _filled_from(filtered, field)
-        filled = int(field.settings.pop("_filled"))
-    field.settings.update(prefilter_filled=filled, prefilter_auto=True, noise_sigma=noise.sigma, noise_ratio=noise.ratio,
-                          noise_displacement=noise.displacement, roughness=noise.roughness,
-                          roughness_prefiltered=probe.roughness)
+    if noise is not None and noise.noisy:
+        field = _match(ref, cur, s.replace(prefilter=AUTO_PREFILTER), warn=False, **geometry)[0]
+    if noise is not None:
+        field.settings.update(prefilter_auto=True, noise_sigma=noise.sigma, noise_ratio=noise.ratio,
+                              noise_displacement=noise.displacement)
     return field
-
-
-def _filled_from(chosen: Field, other: Field) -> Field:
-    """`chosen` with the points it refused and `other` measured taken from `other` (all arrays), so
-    that choosing the prefilter never loses a result the unfiltered pass had (a blur flattens
-    faint texture: Yosemite's sky). The count is in ``settings["_filled"]``."""
-    take = ~chosen.valid & other.valid
-    out = dataclasses.replace(chosen, u=chosen.u.copy(), score=chosen.score.copy(), status=chosen.status.copy(),
-                              settings=dict(chosen.settings, _filled=int(take.sum())))
-    out.u[take], out.score[take], out.status[take] = other.u[take], other.score[take], other.status[take]
-    for name in ("gradient", "iterations", "zncc"):
-        mine, theirs = getattr(chosen, name), getattr(other, name)
-        if mine is not None and theirs is not None:
-            mine = mine.copy()
-            mine[take] = theirs[take]
-            setattr(out, name, mine)
-    return out
 
 
 def _match(ref, cur, s: Settings, *, roi, search_centres, calibration, client, tiles, warn: bool = True):
@@ -252,9 +228,6 @@ def _match(ref, cur, s: Settings, *, roi, search_centres, calibration, client, t
             raise_order_where_structured(ref, spline, centres, u, status, grad, iterations, zncc, rs, grid_shape,
                                          m.prefilter, refine_points=in_tiles)
         extra = dict(gradient=grad, iterations=iterations, zncc=zncc)
-        converged = status == int(core.Status.ok)   # the refined field before outliers and smoothing
-        noise = dataclasses.replace(noise, roughness=field_roughness(u, converged, grid_shape),
-                                    valid=float(converged.mean()))
         if m.prefilter == 0 and warn:
             warn_if_refinement_struggles(iterations, status)
 

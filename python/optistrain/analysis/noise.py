@@ -28,19 +28,6 @@ sum of squared subset intensity gradients SSSIG = n (G - sigma^2 / 2) of its n p
 
 Where its median exceeds ``NOISY_DISPLACEMENT`` the field is smoothed (``smooth = None``): there
 the noise, not the field's detail, dominates what smoothing removes.
-
-q only sees noise that is white and independent in the two images. Texture that does not follow
-the motion in other ways -- aliasing of a texture rendered near the Nyquist frequency (Yosemite),
-interpolation error at a sub-pixel shift (some Sample 4 frames) -- also scatters IC-GN's result,
-and a prefilter removes it, while a CRLB-style prediction cannot tell: for white noise a blur never
-lowers the true scatter (it removes as much information as noise), yet it lowers the predicted one
-(the blurred noise is correlated, which the formula ignores). What can be compared is the measured
-field itself: its **roughness**, the robust scatter of each point about the mean of its four grid
-neighbours. Both images measure the same field, so its own curvature adds the same amount to both
-and a drop of the roughness is a drop of the random error. ``prefilter = None`` therefore also
-matches the prefiltered pair and keeps it where it lowers the roughness of the refined field (before
-outlier replacement and smoothing) by ``ROUGHER_BY`` or more (``prefilter_lowers_roughness``); the
-points the blur loses (it flattens faint texture) keep their unfiltered result.
 """
 
 from __future__ import annotations
@@ -49,8 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["AUTO_PREFILTER", "AUTO_SMOOTH", "MAX_SUBSETS", "NOISY_DISPLACEMENT", "NOISY_RATIO", "ROUGHER_BY",
-           "NoiseEstimate", "field_roughness", "noise_estimate", "prefilter_lowers_roughness", "subset_statistics"]
+__all__ = ["AUTO_PREFILTER", "AUTO_SMOOTH", "MAX_SUBSETS", "NOISY_DISPLACEMENT", "NOISY_RATIO", "NoiseEstimate",
+           "noise_estimate", "subset_statistics"]
 
 # q above which the noise dominates the gradients and the prefilter is applied (module docstring).
 NOISY_RATIO = 1.0
@@ -64,11 +51,6 @@ AUTO_PREFILTER = 1.0
 NOISY_DISPLACEMENT = 0.01
 AUTO_SMOOTH = 0.5
 
-# Relative drop of the roughness that makes the prefilter worth its blur and its second match: well
-# above the sampling error of a median over hundreds of points (a few per cent), well below the drops
-# measured where it helps (Yosemite 35 %, Sample 2 65 %, Sample 4 frame 001 48 %); on clean speckle
-# it is 0-5 % (shift sweep, Samples 1, 3, 5, sinusoids).
-ROUGHER_BY = 0.10
 # Subsets the noise estimate looks at, at most (evenly spread over the refined ones): its figures
 # are medians, which a few thousand subsets give to well under a per cent.
 MAX_SUBSETS = 2048
@@ -88,19 +70,12 @@ class NoiseEstimate:
         Median predicted scatter of a subset's displacement per component, px (module docstring).
     subsets : int
         Subsets the medians are taken over.
-    roughness : float
-        :func:`field_roughness` of the refined field (before outlier replacement and smoothing), px
-        (NaN if unknown).
-    valid : float
-        Fraction of the grid's points valid in that field (NaN if unknown).
     """
 
     sigma: float
     ratio: float
     displacement: float
     subsets: int
-    roughness: float = float("nan")
-    valid: float = float("nan")
 
     @property
     def noisy(self) -> bool:
@@ -171,31 +146,3 @@ def noise_estimate(ref: np.ndarray, centres: np.ndarray, block: int, zncc: np.nd
         scatter = np.where(signal > 0, np.sqrt(2 * noise_var / (block * block * signal)), np.inf)
     return NoiseEstimate(float(np.sqrt(np.median(noise_var))), float(np.median(ratio)), float(np.median(scatter)),
                          int(pick.sum()))
-
-
-def field_roughness(u: np.ndarray, valid: np.ndarray, grid_shape: tuple[int, int]) -> float:
-    """Robust scatter of a field about its neighbours (module docstring), px per component.
-
-    d = u - (mean of the 4 grid neighbours) at every valid point with 4 valid neighbours; the
-    result is sqrt(median |d|^2 / (2 ln 2) / 1.25): the per-component standard deviation of u if the
-    points' errors were independent and Gaussian (|d|^2 is then 1.25 s^2 chi-square with 2 degrees of
-    freedom, median 2 ln 2) and the field linear. Overlapping subsets correlate neighbours' errors
-    and a curved field adds its Laplacian, so the value is for comparing two measurements of the
-    same field on the same grid, not an absolute error. NaN with fewer than 16 such points.
-    """
-    rows, cols = grid_shape
-    grid = np.where(np.asarray(valid, bool)[:, None], u, np.nan).reshape(rows, cols, 2)
-    around = (grid[:-2, 1:-1] + grid[2:, 1:-1] + grid[1:-1, :-2] + grid[1:-1, 2:]) / 4
-    d = (grid[1:-1, 1:-1] - around).reshape(-1, 2)
-    d = d[np.isfinite(d).all(axis=1)]
-    if len(d) < 16:
-        return float("nan")
-    return float(np.sqrt(np.median(np.sum(d * d, axis=1)) / (2 * np.log(2)) / 1.25))
-
-
-def prefilter_lowers_roughness(raw: NoiseEstimate, filtered: NoiseEstimate) -> bool:
-    """Whether the prefiltered pair's refined field is at least ``ROUGHER_BY`` smoother than the
-    unfiltered one's (module docstring)."""
-    if not (np.isfinite(raw.roughness) and np.isfinite(filtered.roughness)):
-        return False
-    return bool(filtered.roughness <= (1.0 - ROUGHER_BY) * raw.roughness)
