@@ -13,6 +13,10 @@ sin60, sin120          synthetic 512 x 512 speckle pair (``optistrain.synthetic.
                        search 8; RMS of the error vector over the valid points (% valid)
 shift sweep            synthetic, rigid (s, s) shifts s = 0.05 ... 0.95 px, block 32; RMS error
                        vector (a clean-image row: the issue's "<= 0.0035 px" target)
+lighting, strain 1 %,  bench/results/pyvale.md's other clean cases, same images (noise 1 GL, seeds as
+rotation 2 deg         there): gain 0.7 / offset 25 with shift (0.4, 0.12) (320^2, seeds 1, 2, search 4);
+                       1 % uniaxial strain, nu 0.3, and 2 deg rotation about (255.5, 255.5) (512^2,
+                       seed 5, search 8); block 32, step 16; RMS error vector (% valid)
 Sample 1..5            DIC Challenge 1.0 (``../shared/data``): S1, S2 frame k vs 00 (u = +0.05 k,
                        v = -0.05 k, k = 1..20); S3, S4, S5 each file vs the reference (u = X,
                        v = Y from the name); block 32, step 16, search 8; RMS error vector, % valid
@@ -164,6 +168,16 @@ def sweep_pairs(quick):
     return out
 
 
+def clean_pairs(case: str):
+    """bench/results/pyvale.md's lighting, strain and rotation pairs (bench/compare_pyvale.py)."""
+    if case == "lighting":
+        field = synthetic.Translation(0.4, 0.12)
+        return [(*synthetic.pair((320, 320), field, noise=1.0, seed=s, gain=0.7, offset=25.0), field) for s in (1, 2)]
+    field = (synthetic.uniaxial(0.01, 0.3, center=(255.5, 255.5)) if case == "strain"
+             else synthetic.rotation(2.0, center=(255.5, 255.5)))
+    return [(*synthetic.pair((512, 512), field, noise=1.0, seed=5), field)]
+
+
 def challenge_pairs(n: int, quick: bool):
     """(ref, cur, truth) of DIC Challenge 1.0 Sample n."""
     if n in (1, 2):
@@ -279,6 +293,11 @@ def rows(quick: bool):
         ("sin60", "RMS (valid)", lambda m: pooled(m, pairs("sin60", lambda: sinusoid_pairs(60)), **g32)),
         ("sin120", "RMS (valid)", lambda m: pooled(m, pairs("sin120", lambda: sinusoid_pairs(120)), **g32)),
         ("shift sweep", "RMS (valid)", lambda m: pooled(m, pairs("sweep", lambda: sweep_pairs(quick)), **g32)),
+        ("lighting", "RMS (valid)", lambda m: pooled(m, pairs("lighting", lambda: clean_pairs("lighting")),
+                                                     **dict(g32, search=4))),
+        ("strain 1 %", "RMS (valid)", lambda m: pooled(m, pairs("strain", lambda: clean_pairs("strain")), **g32)),
+        ("rotation 2 deg", "RMS (valid)", lambda m: pooled(m, pairs("rotation", lambda: clean_pairs("rotation")),
+                                                           **g32)),
     ]
     for n in (1, 2, 3, 4, 5):
         out.append((f"Sample {n}", "RMS (valid)",

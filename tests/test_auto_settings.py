@@ -30,8 +30,9 @@ def test_auto_shape_keeps_affine_where_the_field_is_affine():
     result equals the affine one there."""
     field = synthetic.uniaxial(0.01, 0.3, center=(160.0, 160.0))
     ref, cur = synthetic.pair((320, 320), field, noise=1.0, seed=3)
-    auto = optistrain.match(ref, cur, **GEOMETRY)
-    affine = optistrain.match(ref, cur, shape="affine", **GEOMETRY)
+    # smooth=0: the smoothing where the field is flat would mix a quadratic subset into its neighbours
+    auto = optistrain.match(ref, cur, smooth=0, **GEOMETRY)
+    affine = optistrain.match(ref, cur, shape="affine", smooth=0, **GEOMETRY)
     same = np.all(auto.u == affine.u, axis=1)
     assert same.mean() >= 0.97
     assert rms(auto.u - synthetic.truth(field, auto.points)) < 0.0095   # README: 0.0061 px under 1 % strain

@@ -230,14 +230,16 @@ def test_prefilter_on_noisy_low_contrast_images():
 
 def test_auto_settings_on_a_clean_pair():
     """On a clean pair (noise 1 GL, 180 GL contrast) the defaults measure a noise near the 1 GL
-    rendered, keep the images unfiltered and the field unsmoothed."""
+    rendered, keep the images unfiltered, do not smooth everywhere (smooth 0) but smooth where the
+    field is flat, which a uniform shift is at every point."""
     field = synthetic.Translation(0.35, -0.2)
     ref, cur = synthetic.pair((256, 256), field=field, noise=1.0, seed=4)
     f = optistrain.match(ref, cur, block=32, step=16, search=4)
     st = f.settings
     assert st["prefilter"] == 0.0 and st["smooth"] == 0.0 and st["noise_ratio"] < 0.05
     assert 0.7 < st["noise_sigma"] < 1.4 and st["noise_displacement"] < 0.01
-    assert rms(f.u - synthetic.truth(field, f.points)) < 0.0095 and f.valid.all()   # README: 0.0063 px (sweep)
+    assert st["smooth_flat"] == 1.0
+    assert rms(f.u - synthetic.truth(field, f.points)) < 0.0077 and f.valid.all()   # README: 0.0051 px (sweep)
 
 
 @pytest.mark.parametrize("bad", [-0.5, float("nan"), float("inf")])

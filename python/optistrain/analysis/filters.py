@@ -77,6 +77,35 @@ def smooth_arrays(u: np.ndarray, status: np.ndarray, grid_shape: tuple[int, int]
         core.gaussian_smooth(u, status, *grid_shape, sigma, 0 if threads is None else threads)
 
 
+def smooth_where_flat(u: np.ndarray, status: np.ndarray, grid_shape: tuple[int, int], sigma: float, limit: float,
+                      threads: int | None = None) -> np.ndarray:
+    """Gaussian smoothing (as :func:`smooth`) kept only where it changes the field by no more than
+    its noise would, in place on `u`.
+
+    d = u - smoothed u at every valid point; a point takes its smoothed value where the RMS per
+    component of d over its valid 3 x 3 grid neighbourhood is at most `limit` (px). On a linear
+    field d is noise only (the plane fit reproduces the field); where the field curves at the
+    grid's scale d holds the smoothing's bias, and those points stay as measured.
+
+    Returns
+    -------
+    (n,) bool
+        The points smoothed.
+    """
+    smoothed = u.copy()
+    smooth_arrays(smoothed, status, grid_shape, sigma, threads)
+    valid = np.isin(status, (int(core.Status.ok), int(core.Status.replaced)))
+    rows, cols = grid_shape
+    d2 = np.full((rows + 2, cols + 2), np.nan)
+    d2[1:-1, 1:-1] = np.where(valid, 0.5 * np.sum((u - smoothed) ** 2, axis=1), np.nan).reshape(rows, cols)
+    stack = np.stack([d2[1 + dy:rows + 1 + dy, 1 + dx:cols + 1 + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
+    count = np.sum(np.isfinite(stack), axis=0)
+    local = np.nansum(stack, axis=0) / np.maximum(count, 1)
+    flat = valid & (local.reshape(-1) <= limit * limit)
+    u[flat] = smoothed[flat]
+    return flat
+
+
 def smooth(field: Field, sigma: float = 0.5) -> Field:
     """Gaussian smoothing of the valid vectors of a field.
 

@@ -15,11 +15,11 @@ from ..settings.docs import options_section
 from .distributed.pair import match_in_tiles
 from .distributed.pair_refine import refine_in_tiles
 from .distributed.tiles import check_tiles
-from .filters import replace_outliers_arrays, smooth_arrays
+from .filters import replace_outliers_arrays, smooth_arrays, smooth_where_flat
 from .grid import block_grid, default_block, inside_roi
 from .images import as_pair, as_roi, brightness_map, float32_scale, prefilter as gaussian_prefilter
 from .masks import blocks_touching, mask_of, match_margin, prepare_mask, usable_pixels
-from .noise import AUTO_PREFILTER, noise_estimate
+from .noise import AUTO_PREFILTER, AUTO_SMOOTH, noise_estimate
 from .recovery import retry_from_neighbours
 from .shape_choice import raise_order_where_structured
 from .refinement import refine_icgn, refine_struct_for, warn_if_refinement_struggles
@@ -236,9 +236,14 @@ def _match(ref, cur, s: Settings, *, roi, search_centres, calibration, client, t
                                 threshold=m.median_threshold, eps=m.median_eps)
     sigma = s.smooth_sigma() if m.smooth is not None or noise is None else noise.smooth_sigma()
     smooth_arrays(u, status, grid_shape, sigma, threads)
+    smoothed_flat = None
+    if m.smooth is None and noise is not None and sigma == 0:   # clean images: smooth where the field is flat
+        smoothed_flat = smooth_where_flat(u, status, grid_shape, AUTO_SMOOTH, noise.flat_limit(), threads)
 
     record = settings_record(s, block, step, search, min_std / grey_scale, roi is not None)
     record["smooth"] = sigma
+    if smoothed_flat is not None:
+        record["smooth_flat"] = float(smoothed_flat.mean())   # fraction smoothed by AUTO_SMOOTH where flat
     record["calibration"] = None if calibration is None else calibration.to_dict()
     if refining:
         record["refine_retry"] = s.refine.refine_retry

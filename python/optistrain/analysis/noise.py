@@ -27,7 +27,12 @@ sum of squared subset intensity gradients SSSIG = n (G - sigma^2 / 2) of its n p
     sigma_u = sqrt(2) sigma / sqrt(SSSIG)    (px, per component)
 
 Where its median exceeds ``NOISY_DISPLACEMENT`` the field is smoothed (``smooth = None``): there
-the noise, not the field's detail, dominates what smoothing removes.
+the noise, not the field's detail, dominates what smoothing removes. Below it, smoothing is kept
+only at the points where it changes the field by no more than that noise would (``FLAT_CHANGE``
+times the predicted scatter, RMS over the point's 3 x 3 neighbourhood): where the field is flat at
+the grid's scale it only removes noise (a uniform shift: 0.0063 -> 0.0051 px), where the field
+curves (a sinusoid, a strain concentration) the change is the smoothing's bias and the points stay
+as measured.
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["AUTO_PREFILTER", "AUTO_SMOOTH", "MAX_SUBSETS", "NOISY_DISPLACEMENT", "NOISY_RATIO", "NoiseEstimate",
+__all__ = ["AUTO_PREFILTER", "AUTO_SMOOTH", "FLAT_CHANGE", "MAX_SUBSETS", "NOISY_DISPLACEMENT", "NOISY_RATIO", "NoiseEstimate",
            "noise_estimate", "subset_statistics"]
 
 # q above which the noise dominates the gradients and the prefilter is applied (module docstring).
@@ -50,6 +55,12 @@ AUTO_PREFILTER = 1.0
 # only blurs detail (Samples 1, 3, 5, 12: 0.001-0.006 px).
 NOISY_DISPLACEMENT = 0.01
 AUTO_SMOOTH = 0.5
+# Below NOISY_DISPLACEMENT a point is still smoothed where the field is flat at the noise level: where
+# smoothing changes the field (3 x 3 RMS per component) by at most this times the predicted scatter s.
+# On a linear field with independent point errors the change is 0.42 s (the 0.5 grid-unit kernel
+# keeps 0.62 of the centre's error); 1.5 x that admits a smoothing bias of at most ~0.5 s, where the
+# smoothed point's error, sqrt(0.64^2 + 0.5^2) s ~ 0.8 s, is still below the raw one.
+FLAT_CHANGE = 0.62
 
 # Subsets the noise estimate looks at, at most (evenly spread over the refined ones): its figures
 # are medians, which a few thousand subsets give to well under a per cent.
@@ -83,8 +94,14 @@ class NoiseEstimate:
         return bool(self.ratio > NOISY_RATIO)
 
     def smooth_sigma(self) -> float:
-        """The smoothing ``smooth = None`` applies after IC-GN (grid units; module docstring)."""
+        """The smoothing ``smooth = None`` applies after IC-GN everywhere (grid units; module docstring)."""
         return AUTO_SMOOTH if self.displacement > NOISY_DISPLACEMENT else 0.0
+
+    def flat_limit(self) -> float:
+        """Where ``smooth_sigma`` is 0: the largest local RMS change (px per component) with which
+        ``smooth = None`` still smooths a point by AUTO_SMOOTH
+        (:func:`~optistrain.analysis.filters.smooth_where_flat`; module docstring)."""
+        return FLAT_CHANGE * self.displacement if np.isfinite(self.displacement) else 0.0
 
 
 def subset_statistics(image: np.ndarray, centres: np.ndarray, block: int):
