@@ -49,8 +49,11 @@ def test_retry_recovers_refused_points_at_the_right_displacement():
     off = optistrain.match(ref, cur, **dict(kw, min_score=threshold), refine_retry=False)
     on = optistrain.match(ref, cur, **dict(kw, min_score=threshold))
     assert off.valid.mean() < 0.4 and on.valid.mean() > 0.95
-    # IC-GN from the neighbours' solution ends on the optimum it reaches from the point's own peak
-    assert np.abs(on.u[on.valid] - base.u[on.valid]).max() < 0.01
+    # IC-GN from the neighbours' solution ends on the optimum it reaches from the point's own peak;
+    # the few points left to the half-size try scatter as a 16 px subset does on these noisy images
+    diff = np.abs(on.u[on.valid] - base.u[on.valid]).max(axis=1)
+    small = on.settings["recovered_small"]
+    assert small < 0.05 * len(diff) and np.sum(diff >= 0.01) <= small and diff.max() < 0.1
     assert rms(on.u[on.valid] - [0.4, -0.3]) < 1.1 * rms(base.u - [0.4, -0.3])
     assert on.settings["refine_retry"] is True and off.settings["refine_retry"] is False
 

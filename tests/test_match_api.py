@@ -153,10 +153,11 @@ def test_local_corruption_is_flagged_or_replaced():
     f = optistrain.match(ref, cur, block=32, step=16, search=8, outliers="median", smooth=0, refine=None)
     assert np.all(np.abs(f.u[f.valid] - [3.3, 1.1]) < 0.3)
     assert np.sum(~f.valid) >= 4  # the blocks that are mostly corruption
-    # The defaults (IC-GN, with the neighbour-seeded retry of refused points) may recover a block
-    # the corruption covers partly (ZNCC >= min_zncc), within the same 0.3 px.
+    # The defaults (IC-GN, with the neighbour-seeded retry of refused points, then the half-size
+    # subsets' try) may recover a block the corruption covers partly (ZNCC >= min_zncc), within the
+    # same 0.3 px; the blocks whose centre it covers stay refused.
     d = optistrain.match(ref, cur, block=32, step=16, search=8, outliers="median")
-    assert np.all(np.abs(d.u[d.valid] - [3.3, 1.1]) < 0.3) and np.sum(~d.valid) >= 3
+    assert np.all(np.abs(d.u[d.valid] - [3.3, 1.1]) < 0.3) and np.sum(~d.valid) >= 2
 
 
 def planted_field(value=(2.0, -1.0), rows=9, cols=11):

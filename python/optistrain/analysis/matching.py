@@ -20,7 +20,7 @@ from .grid import block_grid, default_block, inside_roi
 from .images import as_pair, as_roi, brightness_map, float32_scale, prefilter as gaussian_prefilter
 from .masks import blocks_touching, mask_of, match_margin, prepare_mask, usable_pixels
 from .noise import AUTO_PREFILTER, AUTO_SMOOTH, noise_estimate
-from .recovery import retry_from_neighbours
+from .recovery import retry_from_neighbours, retry_smaller, smaller_block
 from .shape_choice import raise_order_where_structured
 from .refinement import refine_icgn, refine_struct_for, warn_if_refinement_struggles
 
@@ -212,7 +212,7 @@ def _match(ref, cur, s: Settings, *, roi, search_centres, calibration, client, t
         status[hit & (status != int(core.Status.outside))] = \
             int(core.Status.outside)
 
-    extra, noise = {}, None
+    extra, noise, recovered_small = {}, None, 0
     if refining:
         rs = refine_struct_for(s.refine, block, threads)
         rs.min_std = min_std
@@ -227,6 +227,12 @@ def _match(ref, cur, s: Settings, *, roi, search_centres, calibration, client, t
         if s.refine.shape == "auto":
             raise_order_where_structured(ref, spline, centres, u, status, grad, iterations, zncc, rs, grid_shape,
                                          m.prefilter, refine_points=in_tiles)
+        small = smaller_block(block)
+        if s.refine.refine_retry and small is not None:   # after the shape choice: it refines full-size subsets
+            srs = refine_struct_for(s.refine, small, threads)
+            srs.min_std = min_std
+            recovered_small = int(retry_smaller(ref, spline, centres, u, status, grad, iterations, zncc, grid_shape,
+                                                srs, refine_points=in_tiles).sum())
         extra = dict(gradient=grad, iterations=iterations, zncc=zncc)
         if m.prefilter == 0 and warn:
             warn_if_refinement_struggles(iterations, status)
@@ -247,6 +253,7 @@ def _match(ref, cur, s: Settings, *, roi, search_centres, calibration, client, t
     record["calibration"] = None if calibration is None else calibration.to_dict()
     if refining:
         record["refine_retry"] = s.refine.refine_retry
+        record["recovered_small"] = recovered_small   # points recovered with half-size subsets
     field = Field(points=centres, u=u, score=score, status=status, grid_shape=grid_shape, settings=record, **extra)
     return field, noise
 
