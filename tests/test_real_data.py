@@ -162,3 +162,30 @@ def test_defaults_on_the_hard_dic_challenge_samples():
     g = optistrain.match(ref4, tifffile.imread(next(s4.glob("Sample4-005 *.tif"))), block=32, step=16, search=8)
     assert g.settings["prefilter"] == 0.0 and g.settings["noise_ratio"] < 1.0 and g.settings["smooth"] == 0.5
     assert g.valid.all() and rms(g.u - [0.5, 0.5]) < 0.0868   # 1.5 x 0.0579
+
+
+def test_defaults_recover_sintel_motion_boundaries_with_half_size_subsets():
+    """MPI-Sintel alley_1 (clean, frame 2 -> 3, bench/hard_images.py's protocol): points refused at
+    motion boundaries are recovered with half-size subsets (README: 97 % of the non-occluded points
+    valid, mean endpoint error 0.2378 px; before, 94 %), each within the error of the rest."""
+    from PIL import Image
+
+    d = shared_data("mpi_sintel_alley1") / "clean"
+    ref = np.asarray(Image.open(d / "frame_0002.png").convert("L"), dtype=np.float64)
+    cur = np.asarray(Image.open(d / "frame_0003.png").convert("L"), dtype=np.float64)
+    with open(d / "gt" / "frame_0002.flo", "rb") as fh:
+        assert np.fromfile(fh, "<f4", 1)[0] == 202021.25
+        w, h = (int(x) for x in np.fromfile(fh, "<i4", 2))
+        gt = np.fromfile(fh, "<f4", 2 * w * h).reshape(h, w, 2).astype(np.float64)
+    hidden = (np.asarray(Image.open(d / "gt" / "occlusions" / "frame_0002.png")) > 0) | \
+             (np.asarray(Image.open(d / "gt" / "invalid" / "frame_0002.png")) > 0)
+    f = optistrain.match(ref, cur, block=32, step=16, search=16)
+    ij = np.rint(f.points).astype(int)
+    seen = ~hidden[ij[:, 1], ij[:, 0]]
+    from scipy.ndimage import map_coordinates
+    truth = np.stack([map_coordinates(gt[..., c], [f.points[:, 1], f.points[:, 0]], order=1, mode="nearest")
+                      for c in (0, 1)], axis=1)
+    keep = f.valid & seen
+    epe = np.linalg.norm(f.u[keep] - truth[keep], axis=1)
+    assert keep.sum() / seen.sum() >= 0.96 and f.settings["recovered_small"] >= 30
+    assert epe.mean() < 1.5 * 0.2378

@@ -75,8 +75,10 @@ class MatchSettings:
     smooth: float | None = option(None, "Gaussian smoothing of the displacement field, sigma (0: off)", "float",
                                   unit="grid units", minimum=0.0, maximum=100.0,
                                   auto="with refine = 'icgn' 0.5 where the displacement scatter predicted from the "
-                                  "measured noise exceeds 0.01 px, else 0 (smoothing would only blur fine detail; "
-                                  "optistrain.analysis.noise; track() uses 0); 0.5 without (the paper's value)")
+                                  "measured noise exceeds 0.01 px; else 0.5 only at the points where smoothing "
+                                  "changes the field by no more than 0.62 x that scatter (where it is flat at the "
+                                  "noise level; smoothing curved parts would only blur fine detail; "
+                                  "optistrain.analysis.noise; track() uses 0.5); 0.5 without (the paper's value)")
     min_std: float | None = option(None, "blocks whose grey-level standard deviation is at most this are "
                                    "low_texture", "float", unit="grey levels", minimum=0.0,
                                    auto="0.3 % of the reference image's grey-level range")
@@ -114,8 +116,10 @@ class RefineSettings:
     min_zncc: float = option(0.5, "refined subsets whose ZNCC ends below this are refine_failed", "float",
                              minimum=-1.0, maximum=1.0)
     refine_retry: bool = option(True, "second IC-GN try for the points refused (low_score, search_edge, "
-                                "refine_failed), started from the median of their valid neighbours' solution; kept "
-                                "where it converges (match only; optistrain.analysis.recovery)", "bool")
+                                "refine_failed), started from the median of their valid neighbours' solution, then "
+                                "for those still refused a third with half-size subsets from each valid neighbour's "
+                                "solution (motion boundaries); kept where it converges (match only; "
+                                "optistrain.analysis.recovery)", "bool")
 
 
 @dataclass(frozen=True)
