@@ -189,3 +189,27 @@ def test_defaults_recover_sintel_motion_boundaries_with_half_size_subsets():
     epe = np.linalg.norm(f.u[keep] - truth[keep], axis=1)
     assert keep.sum() / seen.sum() >= 0.96 and f.settings["recovered_small"] >= 30
     assert epe.mean() < 1.5 * 0.2378
+
+
+@pytest.mark.parametrize("sample, quoted", [(1, 0.0013), (3, 0.0047), (5, 0.0058)])
+def test_defaults_on_the_clean_dic_challenge_samples(sample, quoted):
+    """Samples 1, 3 and 5 (rigid shifts, clean speckle) with the defaults, every pair pooled as in
+    bench/hard_images.py (block 32, step 16, search 8): the noise rule does not smooth, the flat
+    rule smooths nearly every point (README: 0.0013, 0.0047, 0.0058 px vector RMS; unsmoothed
+    0.0016, 0.0056, 0.0062)."""
+    folder = shared_data(f"dicc1_sample{sample:02d}")
+    if sample == 1:
+        ref = tifffile.imread(folder / "trxy_s2_00.tif")
+        pairs = [(tifffile.imread(folder / f"trxy_s2_{k:02d}.tif"), (0.05 * k, -0.05 * k)) for k in range(1, 21)]
+    else:
+        ref = tifffile.imread(next(folder.glob("*Reference.tif")))
+        pairs = []
+        for path in sorted(folder.glob(f"Sample{sample}-*.tif")):
+            x, y = (float(v) for v in re.search(r"X([-\d.]+) Y([-\d.]+)", path.name).groups())
+            pairs.append((tifffile.imread(path), (x, y)))
+    errors = []
+    for cur, shift in pairs:
+        f = optistrain.match(ref, cur, block=32, step=16, search=8)
+        assert f.valid.all() and f.settings["smooth"] == 0.0 and f.settings["smooth_flat"] > 0.9
+        errors.append(f.u - shift)
+    assert rms(np.concatenate(errors)) < 1.5 * quoted

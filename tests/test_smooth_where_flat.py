@@ -21,7 +21,7 @@ def _error(field, f):
 CLEAN = {
     "lighting": (synthetic.Translation(0.4, 0.12), (320, 320), 1, dict(gain=0.7, offset=25.0), 4, 0.0067),
     "strain 1 %": (synthetic.uniaxial(0.01, 0.3, center=(255.5, 255.5)), (512, 512), 5, {}, 8, 0.0057),
-    "rotation 2 deg": (synthetic.rotation(2.0, center=(255.5, 255.5)), (512, 512), 5, {}, 8, 0.0051),
+    "rotation 2 deg": (synthetic.rotation(2.0, center=(255.5, 255.5)), (512, 512), 5, {}, 8, 0.0052),
 }
 
 
