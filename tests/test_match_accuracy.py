@@ -127,3 +127,29 @@ def test_propagation_matches_full_search():
     err = {name: rms(f.u[f.valid] - synthetic.truth(field, f.points[f.valid])) for name, f in
            (("full", full), ("prop", prop))}
     assert err["prop"] <= err["full"] + 1e-3 and err["prop"] < 0.05
+
+
+def test_propagation_from_predictions_csm_mode():
+    """CSM mode (refine=None, image-shift refinement on): propagation matches a point from its
+    neighbours' extrapolated displacement with no integer search (PointMatcher::match_predicted).
+    As accurate as the full search, independent of the thread count, and it does run: those points
+    report the CSM at their resampled sub-pixel position, above the full search's integer peak."""
+    field = synthetic.uniaxial(0.02, 0.3, center=(100.0, 200.0), translation=(6.3, -3.2))
+    ref, cur = synthetic.pair((512, 512), field=field, noise=1.0, seed=9)
+    raw = dict(block=32, step=16, search=16, outliers=None, smooth=0, refine=None)
+    full = optistrain.match(ref, cur, strategy="full", **raw)
+    prop = optistrain.match(ref, cur, strategy="propagate", threads=2, **raw)
+    one = optistrain.match(ref, cur, strategy="propagate", threads=1, **raw)
+    for name in ("u", "score", "status"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(prop, name))
+    both = full.valid & prop.valid
+    assert both.mean() > 0.85
+    assert (prop.score[both] > full.score[both] + 1e-6).mean() > 0.5
+    truth = synthetic.truth(field, full.points)
+    # Other steps to the same estimate: they agree to the noise (2 % strain in 32 px blocks),
+    # where the full search itself is not grossly wrong (it is at a few points here).
+    sound = both & (np.linalg.norm(full.u - truth, axis=1) < 0.5)
+    assert sound.mean() > 0.85
+    np.testing.assert_allclose(prop.u[sound], full.u[sound], atol=0.1)
+    # 0.0428 px (0.0434 before the predicted path, with the local integer search and LM fit)
+    assert rms(prop.u[prop.valid] - truth[prop.valid]) < 0.05

@@ -86,28 +86,56 @@ struct PointMatcher::Impl {
     return true;
   }
 
-  // Image-shift refinement of the estimate u; false when it could not be applied or diverged
-  // (u is then left as it was).
+  // One image-shift step: the 3 x 3 CSM of the block against `cur` resampled at (ux, uy) and its
+  // closed-form peak offset (dx, dy); `centre`: the CSM at (ux, uy) itself. With `at_peak`, false
+  // unless that centre is the largest of the nine and above min_score (the estimate is within
+  // about half a pixel). False when it could not be applied or the fit failed.
   // Uses the template that match() set on `surface`.
-  bool refine_by_shifting(const ImageView& cur, int x0, int y0, double* u) {
+  bool shift_step(const ImageView& cur, int x0, int y0, double ux, double uy, bool at_peak, double* dx, double* dy,
+                  double* centre) {
     const Settings& s = settings;
     const int n = s.block;
+    if (!resample(cur, x0, y0, n, ux, uy)) return false;  // near the border
+    const ImageView area(shifted.data(), n + 2, n + 2);
+    // In `area` the block sits at (1, 1): candidates -1..1 around the current estimate.
+    if (surface.search(area, 1, 1, Window{-1, 1, -1, 1}, s.k, s.gain, s.offset) != Status::ok) return false;
+    for (int i = 0; i < 9; ++i) patch[i] = surface.values()[i];
+    *centre = patch[4];
+    if (at_peak) {
+      if (!(patch[4] > s.min_score)) return false;
+      for (int i = 0; i < 9; ++i)
+        if (patch[i] > patch[4]) return false;
+    }
+    // Near zero offset the closed form is unbiased and less noisy than the 5-parameter fit.
+    const SubpixelEstimate e = gaussian_3point(patch);
+    if (!e.converged) return false;
+    *dx = e.dx, *dy = e.dy;
+    return true;
+  }
+
+  // Image-shift refinement of the estimate u; false when it could not be applied or diverged
+  // (u is then left as it was). `centre`, when given: the CSM at the last resampled position.
+  bool refine_by_shifting(const ImageView& cur, int x0, int y0, int iterations, double* u, double* centre = nullptr) {
+    const Settings& s = settings;
     double ux = u[0], uy = u[1];
-    for (int it = 0; it < s.shift_iterations; ++it) {
-      if (!resample(cur, x0, y0, n, ux, uy)) break;  // near the border: keep what we have
-      const ImageView area(shifted.data(), n + 2, n + 2);
-      // In `area` the block sits at (1, 1): candidates -1..1 around the current estimate.
-      if (surface.search(area, 1, 1, Window{-1, 1, -1, 1}, s.k, s.gain, s.offset) != Status::ok) return false;
-      for (int i = 0; i < 9; ++i) patch[i] = surface.values()[i];
-      // Near zero offset the closed form is unbiased and less noisy than the 5-parameter fit.
-      const SubpixelEstimate e = gaussian_3point(patch);
-      if (!e.converged) return false;
-      ux += e.dx, uy += e.dy;
+    for (int it = 0; it < iterations; ++it) {
+      double dx, dy, c;
+      if (!resample_fits(cur, x0, y0, ux, uy)) break;  // near the border: keep what we have
+      if (!shift_step(cur, x0, y0, ux, uy, false, &dx, &dy, &c)) return false;
+      if (centre) *centre = c;
+      ux += dx, uy += dy;
       if (std::abs(ux - u[0]) > 1.0 || std::abs(uy - u[1]) > 1.0) return false;
-      if (std::hypot(e.dx, e.dy) < s.shift_tolerance) break;
+      if (std::hypot(dx, dy) < s.shift_tolerance) break;
     }
     u[0] = ux, u[1] = uy;
     return true;
+  }
+
+  // Whether resample() can sample cur at (ux, uy) for the block at (x0, y0).
+  bool resample_fits(const ImageView& cur, int x0, int y0, double ux, double uy) const {
+    const int ix = static_cast<int>(std::floor(ux)), iy = static_cast<int>(std::floor(uy));
+    const int m = settings.block + 2;
+    return cur.contains_rect(x0 - 1 + ix - 1, y0 - 1 + iy - 1, m + 3, m + 3);
   }
 
   // Copies the K x K neighbourhood of the peak; false when it does not fit in the window.
@@ -170,9 +198,29 @@ void PointMatcher::match(const ImageView& ref, const ImageView& cur, int x0, int
   }
   u[0] = px + e.dx, u[1] = py + e.dy;
   if (st == Status::ok && s.subpixel != Subpixel::none && s.shift_iterations > 0 &&
-      !impl_->refine_by_shifting(cur, x0, y0, u))
+      !impl_->refine_by_shifting(cur, x0, y0, s.shift_iterations, u))
     st = Status::fit_failed;
   *status = static_cast<std::uint8_t>(st);
+}
+
+bool PointMatcher::match_predicted(const ImageView& ref, const ImageView& cur, int x0, int y0,
+                                   const double* prediction, double* u, double* score, std::uint8_t* status) {
+  const Settings& s = impl_->settings;
+  if (s.subpixel == Subpixel::none || s.shift_iterations <= 0) return false;
+  if (!(std::abs(prediction[0]) < 1e9 && std::abs(prediction[1]) < 1e9)) return false;  // floor() to int below
+  if (impl_->surface.set_block(ref, x0, y0, s.block, s.min_std) != Status::ok) return false;
+  // The first step stands in for the integer search and its fit: at the prediction the peak must
+  // be the centre of the 3 x 3 (the prediction within about half a pixel), else match() decides.
+  double v[2] = {prediction[0], prediction[1]}, dx, dy, centre;
+  if (!impl_->shift_step(cur, x0, y0, v[0], v[1], true, &dx, &dy, &centre)) return false;
+  v[0] += dx, v[1] += dy;
+  // It is the first of the shift_iterations steps.
+  if (std::hypot(dx, dy) >= s.shift_tolerance &&
+      !impl_->refine_by_shifting(cur, x0, y0, s.shift_iterations - 1, v, &centre))
+    return false;
+  u[0] = v[0], u[1] = v[1], *score = centre;
+  *status = static_cast<std::uint8_t>(Status::ok);
+  return true;
 }
 
 void match_points(const ImageView& ref, const ImageView& cur, const double* centres,

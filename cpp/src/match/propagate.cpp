@@ -83,6 +83,22 @@ std::vector<std::ptrdiff_t> spread_seeds(const Grid& g, const std::vector<std::u
   return seeds;
 }
 
+// The displacement predicted at point i from its matched neighbour nb: nb's, plus the change
+// from the point beyond nb on the line i -> nb (linear extrapolation: exact for uniform strain)
+// where that one is usable too.
+template <typename Usable>
+void predict_from(const Grid& g, std::ptrdiff_t i, std::ptrdiff_t nb, const Usable& usable, const double* u,
+                  double* pred) {
+  pred[0] = u[2 * nb], pred[1] = u[2 * nb + 1];
+  const int r = static_cast<int>(i / g.cols), c = static_cast<int>(i % g.cols);
+  const int rn = static_cast<int>(nb / g.cols), cn = static_cast<int>(nb % g.cols);
+  const int r2 = 2 * rn - r, c2 = 2 * cn - c;
+  if (r2 < 0 || r2 >= g.rows || c2 < 0 || c2 >= g.cols) return;
+  const std::ptrdiff_t k = static_cast<std::ptrdiff_t>(r2) * g.cols + c2;
+  if (!usable(k)) return;
+  pred[0] += u[2 * nb] - u[2 * k], pred[1] += u[2 * nb + 1] - u[2 * k + 1];
+}
+
 }  // namespace
 
 void validate(const PropagationSettings& p) {
@@ -178,6 +194,13 @@ std::size_t match_propagate(const ImageView& ref, const ImageView& cur, const do
           grid.for_neighbours(i, [&](std::ptrdiff_t k) {
             if (usable(k) && (nb < 0 || out.score[k] > nb_score)) nb = k, nb_score = out.score[k];
           });
+        // Predicted from the neighbour's sub-pixel displacement (no integer search) where that
+        // is confident and the score holds; else the local integer search.
+        double pred[2];
+        if (nb >= 0) predict_from(grid, i, nb, usable, out.u, pred);
+        if (nb >= 0 && matcher.match_predicted(ref, cur, x0, y0, pred, u, out.score + i, out.status + i) &&
+            !(out.score[i] < prop.collapse * nb_score))
+          continue;
         if (nb >= 0) {
           const int px = static_cast<int>(std::lround(out.u[2 * nb])), py = static_cast<int>(std::lround(out.u[2 * nb + 1]));
           matcher.match(ref, cur, x0, y0, px, py, prop.local_search, u, out.score + i, out.status + i);

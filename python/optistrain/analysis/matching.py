@@ -128,7 +128,12 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
     ``strategy="propagate"`` searches the whole window at a few seeds only, then each point within
     ``±local_search`` of its best-scoring matched neighbour's displacement, with a full search
     where the score collapses (below ``collapse`` times the neighbour's): much faster, the same
-    result wherever the field is continuous.
+    result wherever the field is continuous. In the CSM mode (``refine=None`` with
+    ``shift_iterations`` > 0) a point is first tried with no integer search at all: its first
+    image-shift step is taken at the displacement extrapolated from its neighbour (and the one
+    beyond), kept where the resampled block's 3 x 3 CSM peaks at the centre and the score holds;
+    the results agree with the full search's to the noise (not bit for bit), and the score of such
+    a point is the CSM at its last resampled position.
 
     With ``refine="icgn"`` each point's CSM estimate (status ``ok`` or ``fit_failed``) seeds an
     inverse-compositional Gauss-Newton refinement on the zero-normalised SSD (insensitive to

@@ -23,7 +23,9 @@ class Field:
         is not valid it holds the best available estimate (or the search centre) and `status`
         says why.
     score : (n,) float64
-        CSM at the integer peak (1 = identical blocks).
+        CSM at the integer peak (1 = identical blocks). With ``strategy="propagate"`` in the CSM mode
+        (image-shift refinement, no IC-GN), points matched from their neighbours' predicted
+        displacement have no integer search: theirs is the CSM at their last resampled sub-pixel position.
     status : (n,) uint8
         :class:`optistrain.Status` codes.
     grid_shape : (rows, cols)

@@ -15,7 +15,7 @@ namespace optistrain::match {
 // Caller-owned outputs for n points.
 struct PointResults {
   double* u = nullptr;           // n x 2: (ux, uy), current - reference position, pixels
-  double* score = nullptr;       // n: CSM at the (integer) peak
+  double* score = nullptr;       // n: CSM at the (integer) peak (see PointMatcher::match_predicted)
   std::uint8_t* status = nullptr;// n: optistrain::Status
 };
 
@@ -36,6 +36,17 @@ class PointMatcher {
   // the integer search uses those precomputed correlation sums (see RawCorrelation).
   void match(const ImageView& ref, const ImageView& cur, int x0, int y0, int cx, int cy, int half,
              double* u, double* score, std::uint8_t* status, const RawCorrelation* raw = nullptr);
+
+  // Matches from a sub-pixel prediction (e.g. extrapolated from matched neighbours) with no
+  // integer search and no Gaussian LM fit: the first image-shift step is taken at the prediction
+  // (the block's 3 x 3 CSM against cur resampled there must peak at the centre, above min_score:
+  // the prediction is within about half a pixel), and the refinement goes on from its closed-form
+  // estimate, `shift_iterations` steps in all. Writes u, score (the CSM at the last resampled
+  // position, not at an integer peak) and status ok, and returns true; returns false, writing
+  // nothing, where any step fails, and always without image-shift refinement (shift_iterations = 0
+  // or subpixel none, e.g. the paper's method): then match() is the way.
+  bool match_predicted(const ImageView& ref, const ImageView& cur, int x0, int y0, const double* prediction,
+                       double* u, double* score, std::uint8_t* status);
 
  private:
   struct Impl;
