@@ -382,12 +382,26 @@ TEST(MatchPropagate, EqualsFullSearchOnSmoothField) {
     const Results full = run_points(p, centres, s);
     std::size_t searches = 0;
     const Results prop = run_propagate(p, centres, rows, cols, s, &searches);
+    double err_full = 0.0, err_prop = 0.0;
     for (std::size_t i = 0; i < full.size(); ++i) {
       ASSERT_EQ(prop.status[i], std::uint8_t(Status::ok)) << "point " << i;
-      EXPECT_NEAR(prop.u[2 * i], full.u[2 * i], 1e-9) << "point " << i;
-      EXPECT_NEAR(prop.u[2 * i + 1], full.u[2 * i + 1], 1e-9) << "point " << i;
-      EXPECT_NEAR(prop.score[i], full.score[i], 1e-12) << "point " << i;
+      if (iters == 0) {  // the local search finds the full search's peak and fit
+        EXPECT_NEAR(prop.u[2 * i], full.u[2 * i], 1e-9) << "point " << i;
+        EXPECT_NEAR(prop.u[2 * i + 1], full.u[2 * i + 1], 1e-9) << "point " << i;
+        EXPECT_NEAR(prop.score[i], full.score[i], 1e-12) << "point " << i;
+      } else {
+        // Matched from the neighbours' prediction (PointMatcher::match_predicted): other image-shift
+        // steps to the same estimate, and the CSM at the resampled position, not below the integer
+        // peak's.
+        EXPECT_NEAR(prop.u[2 * i], full.u[2 * i], 0.01) << "point " << i;
+        EXPECT_NEAR(prop.u[2 * i + 1], full.u[2 * i + 1], 0.01) << "point " << i;
+        EXPECT_GE(prop.score[i], full.score[i] - 1e-6) << "point " << i;
+      }
+      err_full += std::hypot(full.u[2 * i] - p.ux, full.u[2 * i + 1] - p.uy);
+      err_prop += std::hypot(prop.u[2 * i] - p.ux, prop.u[2 * i + 1] - p.uy);
     }
+    EXPECT_LE(err_prop, err_full * 1.1 + 1e-9) << "mean error " << err_prop / full.size() << " px against "
+                                               << err_full / full.size();
     EXPECT_GE(searches, 9u);
     EXPECT_LE(searches, 11u);
   }

@@ -73,15 +73,50 @@ def as_image(img, name: str = "image", scale: float | None = None) -> np.ndarray
     return np.ascontiguousarray(img, dtype=np.float32)
 
 
-def as_pair(ref, cur, scale: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def as_pair(ref, cur, scale: float | None = None, threads: int | None = 1) -> tuple[np.ndarray, np.ndarray]:
     """Validate a reference/current pair: both images valid and of the same shape, converted with
-    one grey-level scale (default :func:`float32_scale` of both)."""
+    one grey-level scale (default :func:`float32_scale` of both).
+
+    `threads`: with more than one (None: all CPUs), two large images (1 Mpx or more) are
+    validated and converted at the same time, in two threads (numpy releases the GIL while it
+    converts; the 2048² uint8 pair of bench_match took 17 ms one after the other, about half that
+    at once). The arrays are the same either way, and so is the error: `ref`'s first.
+    """
     if scale is None:
         scale = float32_scale(ref, cur)
-    a, b = as_image(ref, "ref", scale), as_image(cur, "cur", scale)
+    images = ((ref, "ref"), (cur, "cur"))
+    if _convert_together(ref, cur, threads):
+        a, b = _pair_pool().map(lambda item: as_image(item[0], item[1], scale), images)
+    else:
+        a, b = (as_image(img, name, scale) for img, name in images)
     if a.shape != b.shape:
         raise ValueError(f"ref and cur must have the same shape, got {a.shape} and {b.shape}")
     return a, b
+
+
+_PAIR_POOL = None
+
+
+def _pair_pool():
+    """Two worker threads for :func:`as_pair`, started on first use and kept."""
+    global _PAIR_POOL
+    if _PAIR_POOL is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _PAIR_POOL = ThreadPoolExecutor(2, thread_name_prefix="optistrain-as-pair")
+    return _PAIR_POOL
+
+
+def _convert_together(ref, cur, threads: int | None) -> bool:
+    """Whether :func:`as_pair` converts both images at once: allowed more than one thread, on a
+    machine with more than one CPU, both large numpy arrays that need a copy."""
+    import os
+
+    allowed = (os.cpu_count() or 1) if threads in (None, 0) else threads
+    if allowed < 2 or (os.cpu_count() or 1) < 2:
+        return False
+    return all(isinstance(img, np.ndarray) and img.size >= 1_000_000 and
+               not (img.dtype == np.float32 and img.flags.c_contiguous) for img in (ref, cur))
 
 
 def as_roi(roi, shape: tuple[int, int]) -> np.ndarray | None:
@@ -125,28 +160,33 @@ def brightness_map(ref: np.ndarray, cur: np.ndarray, roi: np.ndarray | None = No
     c = cur[sub] if roi is None else cur[sub][roi[sub]]
     if r.size == 0:
         raise ValueError("roi selects no pixel")
-    r, c = _without_gross_outliers(r), _without_gross_outliers(c)
-    c_mean, c_std = float(c.mean(dtype=np.float64)), float(c.std(dtype=np.float64))
+    (r, r_std), (c, c_std) = _without_gross_outliers(r), _without_gross_outliers(c)
+    c_mean = float(c.mean(dtype=np.float64))
     if not c_std > 0:
         return 1.0, 0.0
-    gain = float(r.std(dtype=np.float64)) / c_std
+    gain = r_std / c_std
     return gain, float(r.mean(dtype=np.float64)) - gain * c_mean
 
 
-def _without_gross_outliers(x: np.ndarray) -> np.ndarray:
+def _without_gross_outliers(x: np.ndarray) -> tuple[np.ndarray, float]:
     """The grey levels of `x` without gross outliers (hot or dead pixels): those more than 100
-    times the 1-99 % range outside it. A normal image loses none (its statistics stay exactly
-    those of all pixels, and (max - min) <= 50 std is checked first, cheaply); one hot pixel of
-    1e30 can no longer set the global map (it would make gain ~1e-27 and flatten every block)."""
+    times the 1-99 % range outside it, and their standard deviation (float64). A normal image loses
+    none (its statistics stay exactly those of all pixels, and (max - min) <= 50 std is checked
+    first, cheaply: that std is then the one returned, not computed twice); one hot pixel of 1e30
+    can no longer set the global map (it would make gain ~1e-27 and flatten every block)."""
     x = np.ravel(x)
-    if x.size < 2 or float(x.max()) - float(x.min()) <= 50.0 * float(x.std(dtype=np.float64)):
-        return x
+    std = float(x.std(dtype=np.float64)) if x.size else float("nan")
+    if x.size < 2 or float(x.max()) - float(x.min()) <= 50.0 * std:
+        return x, std
     lo, hi = np.percentile(x, [1, 99])
     width = float(hi - lo)
     if not width > 0:
-        return x
+        return x, std
     keep = (x >= lo - 100.0 * width) & (x <= hi + 100.0 * width)
-    return x if keep.all() else x[keep]
+    if keep.all():
+        return x, std
+    x = x[keep]
+    return x, float(x.std(dtype=np.float64))
 
 
 def prefilter(img: np.ndarray, sigma: float) -> np.ndarray:

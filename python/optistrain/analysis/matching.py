@@ -171,7 +171,7 @@ def _match(ref, cur, s: Settings, *, roi, search_centres, calibration, client, t
         raise ValueError('strategy="propagate" cannot run on a cluster: its waves of matches cross any tiling of the '
                          'grid; use strategy="full" with client=, or leave client out')
     grey_scale = float32_scale(ref, cur)  # 1.0 unless float64 grey levels exceed float32's range
-    ref, cur = as_pair(ref, cur, grey_scale)
+    ref, cur = as_pair(ref, cur, grey_scale, threads=threads)
     if calibration is not None:
         ref, cur = as_pair(calibration.undistort(ref), calibration.undistort(cur))
     ref, cur = gaussian_prefilter(ref, m.prefilter), gaussian_prefilter(cur, m.prefilter)
