@@ -152,4 +152,23 @@ def test_propagation_from_predictions_csm_mode():
     assert sound.mean() > 0.85
     np.testing.assert_allclose(prop.u[sound], full.u[sound], atol=0.1)
     # 0.0428 px (0.0434 before the predicted path, with the local integer search and LM fit)
-    assert rms(prop.u[prop.valid] - truth[prop.valid]) < 0.05
+    err = {name: rms(f.u[f.valid] - truth[f.valid]) for name, f in (("full", full), ("prop", prop))}
+    assert err["prop"] <= err["full"] + 0.005, err  # 4 % strain in 32 px blocks: ~0.09 px either way
+
+
+def test_propagation_border_points_stay_search_edge():
+    """Points whose block moves out of the image (4 % strain: +-10 px at the left and right
+    columns) are search_edge with propagation as with the full search: propagation skips the full
+    search there (the local peak is against the image border), and finds the same valid set."""
+    field = synthetic.uniaxial(0.04, 0.3, center=(255.5, 255.5))
+    ref, cur = synthetic.pair((512, 512), field=field, noise=1.0, seed=3)
+    raw = dict(block=32, step=16, search=16, outliers=None, smooth=0, refine=None)
+    full = optistrain.match(ref, cur, strategy="full", **raw)
+    prop = optistrain.match(ref, cur, strategy="propagate", **raw)
+    edge = full.status == optistrain.Status.search_edge
+    assert edge.sum() >= 2 * full.grid_shape[0]  # the left and right columns at least
+    np.testing.assert_array_equal(prop.status == optistrain.Status.search_edge, edge)
+    np.testing.assert_array_equal(prop.valid, full.valid)
+    truth = synthetic.truth(field, prop.points)
+    err = {name: rms(f.u[f.valid] - truth[f.valid]) for name, f in (("full", full), ("prop", prop))}
+    assert err["prop"] <= err["full"] + 0.005, err  # 4 % strain in 32 px blocks: ~0.09 px either way

@@ -71,6 +71,7 @@ struct PointMatcher::Impl {
   GaussianFitter fitter;
   double patch[25];
   std::vector<float> shifted, rows_tmp;
+  bool edge_at_border = false;  // see PointMatcher::peak_at_image_border
 
   // Samples cur over (n + 2) x (n + 2) pixels at (x0 - 1 + i + ux, y0 - 1 + j + uy), separably
   // (a uniform shift has the same weights everywhere). False when the taps leave the image.
@@ -157,6 +158,7 @@ void PointMatcher::match(const ImageView& ref, const ImageView& cur, int x0, int
   const Settings& s = impl_->settings;
   u[0] = cx, u[1] = cy, *score = 0.0;
   const Window wanted = Window::around(cx, cy, half);  // 64-bit: any centre and half-width
+  impl_->edge_at_border = false;
   Status st = impl_->surface.set_block(ref, x0, y0, s.block, s.min_std);
   if (st == Status::ok) st = impl_->surface.search(cur, x0, y0, wanted, s.k, s.gain, s.offset, raw);
   if (st != Status::ok) {
@@ -173,6 +175,9 @@ void PointMatcher::match(const ImageView& ref, const ImageView& cur, int x0, int
   }
   // A peak on the edge of what was searched may be the slope of a peak outside it.
   if (!impl_->gather(px, py, 3)) {
+    const Window& w = impl_->surface.window();  // clipped to cur: beyond a clipped side is outside it
+    impl_->edge_at_border = (px == w.dx_min && w.dx_min > wanted.dx_min) || (px == w.dx_max && w.dx_max < wanted.dx_max) ||
+                            (py == w.dy_min && w.dy_min > wanted.dy_min) || (py == w.dy_max && w.dy_max < wanted.dy_max);
     *status = static_cast<std::uint8_t>(Status::search_edge);
     return;
   }
@@ -202,6 +207,8 @@ void PointMatcher::match(const ImageView& ref, const ImageView& cur, int x0, int
     st = Status::fit_failed;
   *status = static_cast<std::uint8_t>(st);
 }
+
+bool PointMatcher::peak_at_image_border() const { return impl_->edge_at_border; }
 
 bool PointMatcher::match_predicted(const ImageView& ref, const ImageView& cur, int x0, int y0,
                                    const double* prediction, double* u, double* score, std::uint8_t* status) {

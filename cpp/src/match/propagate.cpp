@@ -210,6 +210,10 @@ std::size_t match_propagate(const ImageView& ref, const ImageView& cur, const do
           const Status st = static_cast<Status>(out.status[i]);
           const bool collapsed = st == Status::ok && out.score[i] < prop.collapse * nb_score;
           if (st != Status::search_edge && st != Status::low_score && !collapsed) continue;
+          // The local peak is against the image border (the true one lies where the block leaves
+          // the image): a full search is clipped there too and could only find another, farther
+          // peak, at the cost of ~100 local searches. The point stays search_edge.
+          if (st == Status::search_edge && matcher.peak_at_image_border()) continue;
         }
         // Seed, or the local search collapsed: search the whole window, keep the better peak.
         double lu[2] = {u[0], u[1]}, lscore = nb >= 0 ? out.score[i] : -2.0;

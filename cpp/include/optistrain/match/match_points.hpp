@@ -37,6 +37,11 @@ class PointMatcher {
   void match(const ImageView& ref, const ImageView& cur, int x0, int y0, int cx, int cy, int half,
              double* u, double* score, std::uint8_t* status, const RawCorrelation* raw = nullptr);
 
+  // After a match() that ended search_edge: whether its peak lies on a side of the window that
+  // was clipped to the current image (the candidates beyond it would leave the image, so no wider
+  // window can find a peak there either).
+  bool peak_at_image_border() const;
+
   // Matches from a sub-pixel prediction (e.g. extrapolated from matched neighbours) with no
   // integer search and no Gaussian LM fit: the first image-shift step is taken at the prediction
   // (the block's 3 x 3 CSM against cur resampled there must peak at the centre, above min_score:
