@@ -6,6 +6,9 @@
 //   BM_MatchGrid       match::match_grid on one thread: the shared-cell full search with the
 //                      sub-pixel fit, a 256 x 256 pair, blocks on a grid of step n / 2 (Time is
 //                      per grid; items_per_second counts blocks).
+//   BM_MatchGridStep   the same against the grid step (issue 15's dense mode): block 16, search
+//                      +-16, the two image-shift iterations (match()'s defaults), steps 16 .. 1;
+//                      counter cpu_us_per_point (thread CPU time per block).
 // Arguments: block side n = 16/32/64, search half-width s = 8/16.
 // Counters (over the wall-clock time of the timed loop; the cpu_ ones over its thread CPU time): GFLOP/s of the correlation (2 n^2 (2s+1)^2 useful flops per block: one multiply and
 // one add per template pixel and candidate; the evaluate() row counts the same flops, so its
@@ -177,9 +180,38 @@ void BM_MatchGrid(benchmark::State& state) {
   state.SetItemsProcessed(state.iterations() * static_cast<std::int64_t>(count));
 }
 
+// The full search's cost per point against the step, one thread, a 256 x 256 pair. At steps that
+// divide the block the cells are step x step pixels (m = 16 / step per block side); at step 16
+// (m = 1) the blocks are searched one by one.
+void BM_MatchGridStep(benchmark::State& state) {
+  const int n = 16, s = 16, step = static_cast<int>(state.range(0));
+  constexpr int kSide = 256;
+  const auto ref_px = random_floats(kSide * kSide, 5, 0.f, 255.f);
+  std::vector<float> cur_px(ref_px.size());
+  for (int y = 0; y < kSide; ++y)  // cur = ref shifted by (2, 1) px
+    for (int x = 0; x < kSide; ++x) cur_px[y * kSide + x] = ref_px[std::max(0, y - 1) * kSide + std::max(0, x - 2)];
+  const ImageView ref(ref_px.data(), kSide, kSide), cur(cur_px.data(), kSide, kSide);
+  match::Settings settings;
+  settings.block = n, settings.search = s, settings.threads = 1, settings.shift_iterations = 2;
+  const match::BlockGrid grid{0, 0, step, (kSide - n) / step + 1, (kSide - n) / step + 1};
+  const std::size_t count = static_cast<std::size_t>(grid.rows) * grid.cols;
+  std::vector<double> u(2 * count), score(count);
+  std::vector<std::uint8_t> status(count);
+  const LoopClock clock;
+  for (auto _ : state) {
+    match::match_grid(ref, cur, grid, nullptr, settings, match::PointResults{u.data(), score.data(), status.data()});
+    benchmark::DoNotOptimize(u.data());
+    benchmark::ClobberMemory();
+  }
+  state.SetItemsProcessed(state.iterations() * static_cast<std::int64_t>(count));
+  state.counters["points"] = static_cast<double>(count);
+  state.counters["cpu_us_per_point"] = 1e6 * clock.cpu_seconds() / (static_cast<double>(count) * state.iterations());
+}
+
 BENCHMARK(BM_CrossCorrelate)->ArgNames({"block", "search"})->ArgsProduct({{16, 32, 64}, {8, 16}});
 BENCHMARK(BM_CsmEvaluate)->ArgNames({"block", "search"})->ArgsProduct({{16, 32, 64}, {8, 16}});
 BENCHMARK(BM_MatchGrid)->ArgNames({"block", "search"})->ArgsProduct({{16, 32}, {8}})->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_MatchGridStep)->ArgName("step")->Arg(16)->Arg(8)->Arg(4)->Arg(2)->Arg(1)->Unit(benchmark::kMillisecond);
 
 std::string describe_peak() {
   const Peak& p = peak();

@@ -19,5 +19,7 @@ foreach(name IN LISTS OPTISTRAIN_CPP_TESTS)
   target_compile_options(${name} PRIVATE -Wall -Wextra)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60)
 endforeach()
-# The AVX-512 kernels' test calls the core's internal header (cpp/src/refine/affine_avx512.hpp).
+# The AVX-512 kernels' test calls the core's internal header (cpp/src/refine/affine_avx512.hpp), the
+# grid search's test the cell sums' (cpp/src/match/cell_sums.hpp).
 target_include_directories(test_affine_avx512 PRIVATE ${PROJECT_SOURCE_DIR}/cpp/src)
+target_include_directories(test_match_grid PRIVATE ${PROJECT_SOURCE_DIR}/cpp/src)

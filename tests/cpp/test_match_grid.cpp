@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "direct_csm.hpp"
+#include "match/cell_sums.hpp"
 #include "optistrain/image_view.hpp"
 #include "optistrain/match/csm.hpp"
 #include "optistrain/match/match_grid.hpp"
@@ -113,7 +114,7 @@ void expect_grid_matches_brute_force(const ImageView& ref, const ImageView& cur,
     }
 }
 
-// Grids with 2, 3 and 4 cells per block side, blocks reaching the image border (clipped
+// Grids with 2 to 16 cells per block side (steps down to 1 px), blocks reaching the image border (clipped
 // windows), a brightness map, and a search window larger than the image (+-2^31 - 1: clipped to
 // the displacements the image allows, so the cells stay small).
 TEST(MatchGrid, EqualsBruteForceDirectSums) {
@@ -122,7 +123,10 @@ TEST(MatchGrid, EqualsBruteForceDirectSums) {
   const Case cases[] = {
       {16, 8, 5, 0, 0, 9, 10, 1.0, 0.0},     // m = 2, from the very corner to the far border
       {24, 8, 4, 4, 3, 6, 8, 1.0, 0.0},      // m = 3
-      {16, 4, 3, 10, 12, 12, 16, 1.0, 0.0},  // m = 4
+      {16, 4, 3, 10, 12, 12, 16, 1.0, 0.0},  // m = 4: column strips from here on
+      {20, 4, 3, 2, 5, 10, 18, 1.0, 0.0},    // m = 5
+      {16, 2, 4, 0, 1, 30, 40, 1.0, 0.0},    // m = 8, blocks reaching the right border
+      {16, 1, 3, 7, 6, 20, 70, 1 / 1.2, -7 / 1.2},  // m = 16, cols > the strip chunk (32)
       {16, 8, 5, 8, 8, 7, 8, 1 / 1.2, -7 / 1.2},  // cur mapped back onto ref's grey levels
       {16, 8, 2147483647, 0, 0, 9, 10, 1.0, 0.0},  // whole-image search
   };
@@ -258,6 +262,113 @@ TEST(MatchGrid, SharedBoxSumsEqualEachBlocksOwnBitForBit) {
       compared += static_cast<int>(a.values().size());
     }
   EXPECT_GT(compared, 1000);
+}
+
+// A block's sum from column strips (the dense steps' path) against the direct sum of its m^2
+// cells: the same bits when every partial sum is exact (integer cells), and within the bound of
+// cell_sums.hpp, 2 m^2 2^-53 sum |cells|, for cells of mixed signs and magnitudes.
+TEST(CellSums, StripsEqualTheDirectSum) {
+  const std::size_t count = 37;  // not a multiple of any vector width
+  for (int m : {2, 4, 5, 8, 16, 32}) {
+    SCOPED_TRACE(testing::Message() << "m = " << m);
+    for (bool integers : {true, false}) {
+      std::vector<std::vector<float>> cells(static_cast<std::size_t>(m) * m);
+      for (std::size_t k = 0; k < cells.size(); ++k) {
+        cells[k] = random_floats(count, 100 + static_cast<unsigned>(k), -1.f, 1.f);
+        const float magnitude = std::ldexp(1.0f, static_cast<int>(k % 7) * 6 - 12);  // 2^-12 .. 2^24
+        for (float& v : cells[k]) v = integers ? std::round(v * 1000.f) : v * magnitude;
+      }
+      std::vector<const float*> all(cells.size());
+      for (std::size_t k = 0; k < cells.size(); ++k) all[k] = cells[k].data();
+      std::vector<double> direct(count), from_strips(count), abs_sum(count, 0.0);
+      block_sum_direct(all.data(), m, count, direct.data());
+      std::vector<std::vector<double>> strips(m, std::vector<double>(count));
+      std::vector<const double*> strip_ptr(m);
+      for (int q = 0; q < m; ++q) {
+        std::vector<const float*> column(m);
+        for (int p = 0; p < m; ++p) column[p] = cells[p * m + q].data();
+        strip_sum(column.data(), m, count, strips[q].data());
+        strip_ptr[q] = strips[q].data();
+      }
+      block_sum_from_strips(strip_ptr.data(), m, count, from_strips.data());
+      for (const auto& c : cells)
+        for (std::size_t v = 0; v < count; ++v) abs_sum[v] += std::abs(static_cast<double>(c[v]));
+      for (std::size_t v = 0; v < count; ++v) {
+        if (integers)
+          ASSERT_EQ(from_strips[v], direct[v]) << "value " << v;
+        else
+          ASSERT_LE(std::abs(from_strips[v] - direct[v]), 2.0 * m * m * std::ldexp(1.0, -53) * abs_sum[v])
+              << "value " << v;
+      }
+    }
+  }
+}
+
+// The dense steps (column strips, in tasks of 32 blocks of a row): the same bits for any thread
+// count, and a tile of the grid (starting at an odd column, so its tasks split the row elsewhere)
+// matched on crops with the whole grid's grey levels gives the whole grid's results bit for bit.
+TEST(MatchGrid, DenseStepsAreThreadAndTileInvariant) {
+  const Pair p(120, 96, 2, -1, 17);
+  for (int step : {1, 2, 4}) {
+    SCOPED_TRACE(testing::Message() << "step " << step);
+    Settings s = integer_settings(16, 4);
+    s.subpixel = Subpixel::gaussian_lm;
+    s.shift_iterations = 2;
+    const BlockGrid whole{0, 0, step, (96 - 16) / step + 1, (120 - 16) / step + 1};
+    s.threads = 1;
+    const Results one = run_grid(p.ref_view(), p.cur_view(), whole, s);
+    s.threads = 2;
+    const Results two = run_grid(p.ref_view(), p.cur_view(), whole, s);
+    ASSERT_EQ(std::memcmp(one.u.data(), two.u.data(), one.u.size() * sizeof(double)), 0);
+    ASSERT_EQ(std::memcmp(one.score.data(), two.score.data(), one.score.size() * sizeof(double)), 0);
+    ASSERT_EQ(one.status, two.status);
+
+    const GreyLevels levels = grid_grey_levels(p.ref_view(), p.cur_view(), whole, s.block, s.gain, s.offset);
+    const int r0 = 3, r1 = whole.rows - 2, c0 = 5, c1 = whole.cols - 1;  // rows/cols of the tile
+    const int margin = s.search + 8;
+    const int bx0 = c0 * step, by0 = r0 * step;
+    const int ax0 = std::max(0, bx0 - margin), ay0 = std::max(0, by0 - margin);
+    const int ax1 = std::min(p.w, (c1 - 1) * step + s.block + margin);
+    const int ay1 = std::min(p.h, (r1 - 1) * step + s.block + margin);
+    const ImageView ref(p.ref.data() + ay0 * p.w + ax0, ax1 - ax0, ay1 - ay0, p.w);
+    const ImageView cur(p.cur.data() + ay0 * p.w + ax0, ax1 - ax0, ay1 - ay0, p.w);
+    const BlockGrid tile{bx0 - ax0, by0 - ay0, step, r1 - r0, c1 - c0};
+    Results part(static_cast<std::size_t>(tile.rows) * tile.cols);
+    match_grid(ref, cur, tile, nullptr, s, part.view(), levels);
+    for (int i = 0; i < tile.rows; ++i)
+      for (int j = 0; j < tile.cols; ++j) {
+        const std::size_t k = static_cast<std::size_t>(i) * tile.cols + j;
+        const std::size_t w = static_cast<std::size_t>(r0 + i) * whole.cols + c0 + j;
+        ASSERT_EQ(part.status[k], two.status[w]) << "tile block " << i << ", " << j;
+        ASSERT_EQ(part.u[2 * k], two.u[2 * w]) << "tile block " << i << ", " << j;
+        ASSERT_EQ(part.u[2 * k + 1], two.u[2 * w + 1]) << "tile block " << i << ", " << j;
+        ASSERT_EQ(part.score[k], two.score[w]) << "tile block " << i << ", " << j;
+      }
+  }
+}
+
+// Inactive blocks at dense steps (a checkerboard of ROI holes and whole inactive strip tasks):
+// outside, and every active block exactly as in the grid with all blocks active.
+TEST(MatchGrid, DenseStepsInactiveBlocksChangeNoOther) {
+  const Pair p(100, 80, 1, 2, 19);
+  Settings s = integer_settings(16, 3);
+  const BlockGrid g{0, 0, 1, 65, 85};
+  std::vector<std::uint8_t> active(static_cast<std::size_t>(g.rows) * g.cols, 1);
+  for (int i = 0; i < g.rows; ++i)
+    for (int j = 0; j < g.cols; ++j)
+      if ((i / 7 + j / 5) % 2 == 0 || (j >= 32 && j < 64 && i % 3 == 0)) active[i * g.cols + j] = 0;
+  const Results all = run_grid(p.ref_view(), p.cur_view(), g, s);
+  const Results some = run_grid(p.ref_view(), p.cur_view(), g, s, active.data());
+  for (std::size_t k = 0; k < active.size(); ++k) {
+    if (!active[k]) {
+      ASSERT_EQ(some.status[k], std::uint8_t(Status::outside)) << "block " << k;
+      continue;
+    }
+    ASSERT_EQ(some.status[k], all.status[k]) << "block " << k;
+    ASSERT_EQ(some.u[2 * k], all.u[2 * k]) << "block " << k;
+    ASSERT_EQ(some.u[2 * k + 1], all.u[2 * k + 1]) << "block " << k;
+    ASSERT_EQ(some.score[k], all.score[k]) << "block " << k;
+  }
 }
 
 TEST(MatchGrid, RefusesGridsOutsideTheImage) {

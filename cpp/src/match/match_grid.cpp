@@ -15,8 +15,8 @@
 #include <string>
 #include <vector>
 
-#include "clones.hpp"
 #include "optistrain/match/correlate.hpp"
+#include "match/cell_sums.hpp"
 #include "match/grey_scale.hpp"
 #include "threads.hpp"
 
@@ -36,6 +36,14 @@ constexpr double kBandBytes = 32.0 * 1024 * 1024;
 // chunks of this many columns, one task each) where they take at most kBoxBytes; else per block.
 constexpr int kBoxChunk = 256;
 constexpr double kBoxBytes = 64.0 * 1024 * 1024;
+// From m = 4 cells per block side (step <= block / 4), a block's sum is formed from column strips
+// shared by the blocks of its row (cell_sums.hpp: ~2m additions instead of m^2). Below, the m^2
+// direct additions cost no more, and the default step (m = 2) keeps its sums bit for bit.
+constexpr int kStripMinCells = 4;
+// Blocks of one row per task of the strip path: their m + chunk - 1 strips are computed once. The
+// chunk shrinks so that a thread's strips take at most kStripBytes (never below m blocks).
+constexpr int kStripChunk = 32;
+constexpr double kStripBytes = 4.0 * 1024 * 1024;
 
 }  // namespace
 
@@ -65,13 +73,6 @@ GreyLevels grid_grey_levels(const ImageView& ref, const ImageView& cur, const Bl
 }
 
 namespace {
-
-// sums[v] += cell[v] (float to double): the blocks' correlation sums from their cells, vectorised
-// per CPU (only conversions and adds, in the same order: the same sums on every clone).
-OPTISTRAIN_CLONES
-void add_cell(const float* cell, std::size_t count, double* sums) {
-  for (std::size_t v = 0; v < count; ++v) sums[v] += cell[v];
-}
 
 // Correlation of one cell with every candidate of a window of displacements, as float sums.
 class CellCorrelator {
@@ -185,11 +186,19 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
   std::vector<double> box_s(share_boxes ? static_cast<std::size_t>(box_cols * box_rows_max) : 0), box_q(box_s.size());
   const std::int64_t box_chunks = share_boxes ? (box_cols + kBoxChunk - 1) / kBoxChunk : 0;
 
+  const bool use_strips = m >= kStripMinCells;
+  const int chunk = std::clamp(static_cast<int>(kStripBytes / (8.0 * static_cast<double>(cell_values))) - (m - 1), m,
+                               kStripChunk);
+  const std::int64_t chunks = (g.cols + chunk - 1) / chunk;
+
 #pragma omp parallel num_threads(threads)
   {
     CellCorrelator correlator(step, window);
     PointMatcher matcher(s);
     std::vector<double> block_sums(cell_values);
+    std::vector<double> strips(use_strips ? static_cast<std::size_t>(chunk + m - 1) * cell_values : 0);
+    std::vector<const float*> column(m);
+    std::vector<const double*> strip_ptr(m);
     for (int row0 = 0; row0 < g.rows; row0 += band) {
       // Block rows row0 .. row1 - 1 need cell rows row0 .. row1 + m - 2; those before row0 + m - 1
       // were computed for the band before.
@@ -214,26 +223,61 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
                            static_cast<int>(box_y1 - box_y0 + 1), n, s.gain, s.offset, c1, grey.scale,
                            box_s.data() + (x - box_x0), box_q.data() + (x - box_x0), box_cols);
       }  // implicit barrier: the cells and box sums of this band are complete
-      const std::int64_t band_blocks = static_cast<std::int64_t>(row1 - row0) * g.cols;
-#pragma omp for schedule(dynamic, 4)
-      for (std::int64_t b = 0; b < band_blocks; ++b) {
-        const int row = row0 + static_cast<int>(b / g.cols), col = static_cast<int>(b % g.cols);
+      const RawCorrelation raw{block_sums.data(), window, c0, c1, grey.scale,
+                               band_boxes ? box_s.data() : nullptr, band_boxes ? box_q.data() : nullptr,
+                               box_cols, box_x0, box_y0};
+      // Block (row, col) from its sums in block_sums (or marked outside when inactive).
+      auto finish_block = [&](int row, int col, bool summed) {
         const std::ptrdiff_t i = static_cast<std::ptrdiff_t>(row) * g.cols + col;
-        if (!is_active(i)) {
+        if (!summed) {
           out.u[2 * i] = out.u[2 * i + 1] = 0.0;
           out.score[i] = 0.0;
           out.status[i] = static_cast<std::uint8_t>(Status::outside);
-          continue;
+          return;
         }
-        std::fill(block_sums.begin(), block_sums.end(), 0.0);
-        for (int p = 0; p < m; ++p)
-          for (int q = 0; q < m; ++q) add_cell(cell_at(row + p, col + q), cell_values, block_sums.data());
-        const RawCorrelation raw{block_sums.data(), window, c0, c1, grey.scale,
-                                 band_boxes ? box_s.data() : nullptr, band_boxes ? box_q.data() : nullptr,
-                                 box_cols, box_x0, box_y0};
         matcher.match(ref, cur, g.x0 + col * step, g.y0 + row * step, 0, 0, s.search, out.u + 2 * i,
                       out.score + i, out.status + i, &raw);
-      }  // implicit barrier before the ring slots of this band are overwritten
+      };
+      if (use_strips) {
+        // Tasks of `chunk` blocks of one row: the strips of the cell columns they cover, then each
+        // block from its m strips.
+        const std::int64_t tasks = static_cast<std::int64_t>(row1 - row0) * chunks;
+#pragma omp for schedule(dynamic, 1)
+        for (std::int64_t t = 0; t < tasks; ++t) {
+          const int row = row0 + static_cast<int>(t / chunks);
+          const int j0 = static_cast<int>(t % chunks) * chunk, j1 = std::min(g.cols, j0 + chunk);
+          const std::ptrdiff_t first = static_cast<std::ptrdiff_t>(row) * g.cols;
+          // The strip of cell column c is needed when an active block of the task contains it.
+          int last_active = -1 - m;
+          for (int c = j0; c < j1 + m - 1; ++c) {
+            if (c < j1 && is_active(first + c)) last_active = c;
+            if (c - last_active >= m) continue;
+            for (int p = 0; p < m; ++p) column[p] = cell_at(row + p, c);
+            strip_sum(column.data(), m, cell_values, strips.data() + static_cast<std::size_t>(c - j0) * cell_values);
+          }
+          for (int col = j0; col < j1; ++col) {
+            const bool on = is_active(first + col);
+            if (on) {
+              for (int q = 0; q < m; ++q) strip_ptr[q] = strips.data() + static_cast<std::size_t>(col - j0 + q) * cell_values;
+              block_sum_from_strips(strip_ptr.data(), m, cell_values, block_sums.data());
+            }
+            finish_block(row, col, on);
+          }
+        }
+      } else {
+        const std::int64_t band_blocks = static_cast<std::int64_t>(row1 - row0) * g.cols;
+#pragma omp for schedule(dynamic, 4)
+        for (std::int64_t b = 0; b < band_blocks; ++b) {
+          const int row = row0 + static_cast<int>(b / g.cols), col = static_cast<int>(b % g.cols);
+          const bool on = is_active(static_cast<std::ptrdiff_t>(row) * g.cols + col);
+          if (on) {
+            std::fill(block_sums.begin(), block_sums.end(), 0.0);
+            for (int p = 0; p < m; ++p)
+              for (int q = 0; q < m; ++q) add_cell(cell_at(row + p, col + q), cell_values, block_sums.data());
+          }
+          finish_block(row, col, on);
+        }
+      }  // implicit barrier (either loop) before the ring slots of this band are overwritten
     }
   }
 }
