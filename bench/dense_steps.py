@@ -2,8 +2,8 @@
 """Cost per point of the full search against the grid step (issue 15's dense mode): step 16 -> 1.
 
 One synthetic 8-bit speckle pair (``synthetic.pair``, noise 1 GL) with a fine-detail field
-(``Sinusoid(0.5, 64)``: u_x = 0.5 sin(2 pi x / 64) px), block 16 (the default up to 1 Mpx) and
-search ±16 (the default for a pair). For each step:
+(``Sinusoid(0.25, 32)``: u_x = 0.25 sin(2 pi x / 32) px, a period of two blocks), block 16 (the
+default up to 1 Mpx) and search ±16 (the default for a pair). For each step:
 
 * ``core.match_grid``: the shared-cell full search with the Gaussian fit and the two image-shift
   iterations (``match``'s defaults), as ``match(strategy="full", refine=None)`` calls it;
@@ -13,8 +13,8 @@ search ±16 (the default for a pair). For each step:
 
 Times are medians over ``--repeats`` runs: wall (``perf_counter``) and CPU over all threads
 (``process_time``), per point in µs. On a machine shared with other work trust the CPU column
-and the ratios within one run. The RMS error of u_x against the exact field (valid points) shows
-what the fine steps resolve.
+and the ratios within one run. The RMS of |u - truth| (valid points) is the accuracy:
+``--size 192 --seed 21 --search 4`` is the pair of tests/test_dense_steps.py.
 
 Run ``python bench/dense_steps.py [--size 512] [--repeats 3] [--icgn]``; prints a Markdown table
 (copied into ``bench/results/dense_steps.md``). ``bench/with_package.py`` runs it against another
@@ -37,8 +37,8 @@ from optistrain.analysis.grid import block_grid
 from optistrain.native import core, match_struct
 from optistrain.settings import Settings
 
-BLOCK, SEARCH = 16, 16
-FIELD = synthetic.Sinusoid(0.5, 64.0)
+BLOCK = 16
+FIELD = synthetic.Sinusoid(0.25, 32.0)
 
 
 def timed(fn, repeats: int):
@@ -52,18 +52,18 @@ def timed(fn, repeats: int):
     return statistics.median(wall), statistics.median(cpu), result
 
 
-def grid_search(ref, cur, step: int):
+def grid_search(ref, cur, step: int, search: int):
     """core.match_grid as match(strategy="full") calls it (default settings, no ROI, no mask)."""
     centres, shape = block_grid(ref.shape, BLOCK, step)
-    cs = match_struct(Settings.default().match, block=BLOCK, search=SEARCH, min_std=0.0, threads=None)
+    cs = match_struct(Settings.default().match, block=BLOCK, search=search, min_std=0.0, threads=None)
     x0, y0 = (int(round(v - (BLOCK - 1) / 2)) for v in centres[0])
     return centres, lambda: core.match_grid(ref, cur, x0, y0, step, *shape, None, cs)
 
 
-def rms_error(centres, u, status) -> float:
-    ok = status == int(core.Status.ok)
-    err = u[ok, 0] - synthetic.truth(FIELD, centres[ok])[:, 0]
-    return float(np.sqrt(np.mean(err ** 2)))
+def rms_error(centres, u, valid) -> float:
+    """RMS of |u - truth| over the valid points (px)."""
+    err = u[valid] - synthetic.truth(FIELD, centres[valid])
+    return float(np.sqrt(np.mean(np.sum(err ** 2, axis=1))))
 
 
 def main() -> None:
@@ -71,29 +71,31 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=512, help="image side (px), default 512")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--steps", default="16,8,4,2,1")
+    ap.add_argument("--search", type=int, default=16, help="search half-width (px), default 16")
+    ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--icgn", action="store_true", help="also time match() with IC-GN (the defaults)")
     args = ap.parse_args()
-    ref, cur = synthetic.pair((args.size, args.size), FIELD, noise=1.0, seed=3)
+    ref, cur = synthetic.pair((args.size, args.size), FIELD, noise=1.0, seed=args.seed)
     ref, cur = ref.astype(np.float32), cur.astype(np.float32)
     print(f"# Full search against the step ({datetime.date.today()}, {args.size}² pair, block {BLOCK}, "
-          f"search ±{SEARCH}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}, {optistrain.__file__})\n")
+          f"search ±{args.search}, seed {args.seed}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}, {optistrain.__file__})\n")
     cols = ["step", "points", "match_grid wall µs/pt", "match_grid CPU µs/pt", "match(CSM) CPU µs/pt",
-            "RMS u_x err CSM (px)"]
+            "RMS err match(CSM) (px)"]
     if args.icgn:
-        cols += ["match(IC-GN) CPU µs/pt", "RMS u_x err IC-GN (px)"]
+        cols += ["match(IC-GN) CPU µs/pt", "RMS err match(IC-GN) (px)"]
     print("| " + " | ".join(cols) + " |\n|" + "---|" * len(cols))
     for step in (int(s) for s in args.steps.split(",")):
-        centres, run = grid_search(ref, cur, step)
+        centres, run = grid_search(ref, cur, step, args.search)
         n = len(centres)
-        wall, cpu, (u, _, status) = timed(run, args.repeats)
-        _, cpu_m, field = timed(lambda: optistrain.match(ref, cur, block=BLOCK, step=step, search=SEARCH,
-                                                         refine=None), args.repeats)
+        wall, cpu, _ = timed(run, args.repeats)
+        _, cpu_m, fm = timed(lambda: optistrain.match(ref, cur, block=BLOCK, step=step, search=args.search,
+                                                      refine=None), args.repeats)
         row = [str(step), f"{n:,}", f"{1e6 * wall / n:.2f}", f"{1e6 * cpu / n:.2f}", f"{1e6 * cpu_m / n:.2f}",
-               f"{rms_error(centres, u, status):.4f}"]
+               f"{rms_error(fm.points, fm.u, fm.valid):.4f}"]
         if args.icgn:
-            _, cpu_i, fi = timed(lambda: optistrain.match(ref, cur, block=BLOCK, step=step, search=SEARCH),
+            _, cpu_i, fi = timed(lambda: optistrain.match(ref, cur, block=BLOCK, step=step, search=args.search),
                                  args.repeats)
-            row += [f"{1e6 * cpu_i / n:.2f}", f"{rms_error(fi.points, fi.u, fi.status):.4f}"]
+            row += [f"{1e6 * cpu_i / n:.2f}", f"{rms_error(fi.points, fi.u, fi.valid):.4f}"]
         print("| " + " | ".join(row) + " |", flush=True)
 
 

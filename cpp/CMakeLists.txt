@@ -7,6 +7,7 @@ add_library(optistrain_core STATIC
   src/match/match_points.cpp
   src/match/match_grid.cpp
   src/match/cell_sums.cpp
+  src/match/strip_correlate.cpp
   src/match/propagate.cpp
   src/filter/outliers.cpp
   src/filter/smooth.cpp

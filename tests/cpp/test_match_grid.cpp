@@ -13,6 +13,7 @@
 
 #include "direct_csm.hpp"
 #include "match/cell_sums.hpp"
+#include "match/strip_correlate.hpp"
 #include "optistrain/image_view.hpp"
 #include "optistrain/match/csm.hpp"
 #include "optistrain/match/match_grid.hpp"
@@ -264,42 +265,51 @@ TEST(MatchGrid, SharedBoxSumsEqualEachBlocksOwnBitForBit) {
   EXPECT_GT(compared, 1000);
 }
 
-// A block's sum from column strips (the dense steps' path) against the direct sum of its m^2
-// cells: the same bits when every partial sum is exact (integer cells), and within the bound of
-// cell_sums.hpp, 2 m^2 2^-53 sum |cells|, for cells of mixed signs and magnitudes.
-TEST(CellSums, StripsEqualTheDirectSum) {
-  const std::size_t count = 37;  // not a multiple of any vector width
-  for (int m : {2, 4, 5, 8, 16, 32}) {
-    SCOPED_TRACE(testing::Message() << "m = " << m);
+// A block's correlation sums from its m column strips (the dense steps' path: correlate_strip of
+// n x step strips, then sum_parts) against the direct sums in double: the same bits when every
+// product and partial sum is exact (small integers), and within the float rounding of a strip's
+// sum, (n step + m) 2^-24 sum |t a|, for real grey levels.
+TEST(CellSums, BlockFromStripsEqualsTheDirectSums) {
+  const int n = 16, S = 5, W = 2 * S + 1;
+  for (int step : {1, 2, 4, 8}) {
+    const int m = n / step;
     for (bool integers : {true, false}) {
-      std::vector<std::vector<float>> cells(static_cast<std::size_t>(m) * m);
-      for (std::size_t k = 0; k < cells.size(); ++k) {
-        cells[k] = random_floats(count, 100 + static_cast<unsigned>(k), -1.f, 1.f);
-        const float magnitude = std::ldexp(1.0f, static_cast<int>(k % 7) * 6 - 12);  // 2^-12 .. 2^24
-        for (float& v : cells[k]) v = integers ? std::round(v * 1000.f) : v * magnitude;
-      }
-      std::vector<const float*> all(cells.size());
-      for (std::size_t k = 0; k < cells.size(); ++k) all[k] = cells[k].data();
-      std::vector<double> direct(count), from_strips(count), abs_sum(count, 0.0);
-      block_sum_direct(all.data(), m, count, direct.data());
-      std::vector<std::vector<double>> strips(m, std::vector<double>(count));
-      std::vector<const double*> strip_ptr(m);
+      SCOPED_TRACE(testing::Message() << "step " << step << (integers ? ", integers" : ", reals"));
+      std::vector<float> tmpl = random_floats(std::size_t(n) * n, 41, -8.f, 8.f);
+      std::vector<float> img = random_floats(std::size_t(n + W - 1) * (n + W - 1), 42, -8.f, 8.f);
+      for (std::vector<float>* v : {&tmpl, &img})
+        for (float& x : *v) x = integers ? std::round(x) : x * 31.7f;
+      const int side = n + W - 1;
+      std::vector<std::vector<float>> strips(m, std::vector<float>(std::size_t(W) * W));
+      std::vector<const float*> parts(m);
       for (int q = 0; q < m; ++q) {
-        std::vector<const float*> column(m);
-        for (int p = 0; p < m; ++p) column[p] = cells[p * m + q].data();
-        strip_sum(column.data(), m, count, strips[q].data());
-        strip_ptr[q] = strips[q].data();
+        std::vector<float> t(std::size_t(n) * step);
+        for (int r = 0; r < n; ++r)
+          for (int c = 0; c < step; ++c) t[r * step + c] = tmpl[r * n + q * step + c];
+        const int cols = strip_area_cols(step, W), rows = strip_area_rows(n, W);
+        std::vector<float> area(std::size_t(rows) * cols, 0.0f);
+        for (int r = 0; r < side; ++r)
+          for (int c = 0; c < step + W - 1; ++c) area[r * cols + c] = img[r * side + q * step + c];
+        correlate_strip(t.data(), n, step, area.data(), cols, W, W, strips[q].data());
+        parts[q] = strips[q].data();
       }
-      block_sum_from_strips(strip_ptr.data(), m, count, from_strips.data());
-      for (const auto& c : cells)
-        for (std::size_t v = 0; v < count; ++v) abs_sum[v] += std::abs(static_cast<double>(c[v]));
-      for (std::size_t v = 0; v < count; ++v) {
-        if (integers)
-          ASSERT_EQ(from_strips[v], direct[v]) << "value " << v;
-        else
-          ASSERT_LE(std::abs(from_strips[v] - direct[v]), 2.0 * m * m * std::ldexp(1.0, -53) * abs_sum[v])
-              << "value " << v;
-      }
+      std::vector<double> sums(std::size_t(W) * W);
+      sum_parts(parts.data(), m, sums.size(), sums.data());
+      for (int dy = 0; dy < W; ++dy)
+        for (int dx = 0; dx < W; ++dx) {
+          double direct = 0.0, magnitude = 0.0;
+          for (int r = 0; r < n; ++r)
+            for (int c = 0; c < n; ++c) {
+              const double p = double(tmpl[r * n + c]) * img[(r + dy) * side + c + dx];
+              direct += p, magnitude += std::abs(p);
+            }
+          const double got = sums[dy * W + dx];
+          if (integers)
+            ASSERT_EQ(got, direct) << "candidate " << dx << ", " << dy;
+          else
+            ASSERT_LE(std::abs(got - direct), (n * step + m) * std::ldexp(1.0, -24) * magnitude)
+                << "candidate " << dx << ", " << dy;
+        }
     }
   }
 }

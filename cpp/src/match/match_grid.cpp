@@ -18,6 +18,7 @@
 #include "optistrain/match/correlate.hpp"
 #include "match/cell_sums.hpp"
 #include "match/grey_scale.hpp"
+#include "match/strip_correlate.hpp"
 #include "threads.hpp"
 
 namespace optistrain::match {
@@ -36,11 +37,15 @@ constexpr double kBandBytes = 32.0 * 1024 * 1024;
 // chunks of this many columns, one task each) where they take at most kBoxBytes; else per block.
 constexpr int kBoxChunk = 256;
 constexpr double kBoxBytes = 64.0 * 1024 * 1024;
-// From m = 4 cells per block side (step <= block / 4), a block's sum is formed from column strips
-// shared by the blocks of its row (cell_sums.hpp: ~2m additions instead of m^2). Below, the m^2
-// direct additions cost no more, and the default step (m = 2) keeps its sums bit for bit.
-constexpr int kStripMinCells = 4;
-// Blocks of one row per task of the strip path: their m + chunk - 1 strips are computed once. The
+// From m = 5 cells per block side (step < block / 4), a block's sums are those of its m column
+// strips (n rows by step columns, each correlated with the window directly, strip_correlate.hpp),
+// shared by the m blocks of its row that contain them: per point, one strip (n step multiply-adds
+// per candidate) and m additions, against m^2 cell additions from a ring of m cell rows (which
+// at step 1 made the cost per point grow fourfold, memory-bound). Up to m = 4 the cells cost no
+// more (bench_search BM_MatchGridStep), and steps block / 2 (the default) to block / 4 keep their
+// sums bit for bit.
+constexpr int kStripMinCells = 5;
+// Blocks of one row per task of the strip path: their chunk + m - 1 strips are computed once. The
 // chunk shrinks so that a thread's strips take at most kStripBytes (never below m blocks).
 constexpr int kStripChunk = 32;
 constexpr double kStripBytes = 4.0 * 1024 * 1024;
@@ -74,6 +79,22 @@ GreyLevels grid_grey_levels(const ImageView& ref, const ImageView& cur, const Bl
 
 namespace {
 
+// The search area of a patch at (x, y) of ref against the candidates of `window`: rows x cols
+// values gain * cur + shift from (x + dx_min, y + dy_min), `row_len` apart; candidates reaching
+// outside `cur` read zeros (blocks never use them: the window is clipped), as does the padding.
+void fill_area(const ImageView& cur, std::int64_t ax, std::int64_t ay, std::int64_t rows, std::int64_t cols,
+               int row_len, float gain, float shift, float* area) {
+  for (std::int64_t r = 0; r < rows; ++r) {
+    float* dst = area + static_cast<std::size_t>(r) * row_len;
+    std::fill(dst, dst + row_len, 0.0f);
+    const std::int64_t yy = ay + r;
+    if (yy < 0 || yy >= cur.height) continue;
+    const std::int64_t c_begin = std::max<std::int64_t>(0, -ax), c_end = std::min<std::int64_t>(cols, cur.width - ax);
+    const float* src = cur.row(static_cast<int>(yy));
+    for (std::int64_t c = c_begin; c < c_end; ++c) dst[c] = gain * src[ax + c] + shift;
+  }
+}
+
 // Correlation of one cell with every candidate of a window of displacements, as float sums.
 class CellCorrelator {
  public:
@@ -89,23 +110,39 @@ class CellCorrelator {
            float* out) {
     for (int r = 0; r < cell_; ++r)
       for (int c = 0; c < cell_; ++c) tmpl_[r * cell_ + c] = (ref.at(x + c, y + r) - c0) * scale;
-    // Candidates reaching outside `cur` read zeros; blocks never use them (they are clipped).
-    const std::int64_t ax = static_cast<std::int64_t>(x) + dx_min_, ay = static_cast<std::int64_t>(y) + dy_min_;
-    const std::int64_t cols = cell_ + nx_ - 1;
-    for (int r = 0; r < cell_ + ny_ - 1; ++r) {
-      float* dst = area_.data() + static_cast<std::size_t>(r) * row_len_;
-      std::fill(dst, dst + row_len_, 0.0f);
-      const std::int64_t yy = ay + r;
-      if (yy < 0 || yy >= cur.height) continue;
-      const std::int64_t c_begin = std::max<std::int64_t>(0, -ax), c_end = std::min<std::int64_t>(cols, cur.width - ax);
-      const float* src = cur.row(static_cast<int>(yy));
-      for (std::int64_t c = c_begin; c < c_end; ++c) dst[c] = gain * src[ax + c] + shift;
-    }
+    fill_area(cur, static_cast<std::int64_t>(x) + dx_min_, static_cast<std::int64_t>(y) + dy_min_, cell_ + ny_ - 1,
+              cell_ + nx_ - 1, row_len_, gain, shift, area_.data());
     cross_correlate(tmpl_.data(), cell_, area_.data(), row_len_, nx_, ny_, out);
   }
 
  private:
   int cell_, nx_, ny_, dx_min_, dy_min_, row_len_;
+  std::vector<float> tmpl_, area_;
+};
+
+// The same for a column strip: `height` rows (the block side) by `width` columns (the step).
+class StripCorrelator {
+ public:
+  StripCorrelator(int width, int height, const Window& window)
+      : width_(width), height_(height), nx_(static_cast<int>(window.width())), ny_(static_cast<int>(window.height())),
+        dx_min_(static_cast<int>(window.dx_min)), dy_min_(static_cast<int>(window.dy_min)) {
+    row_len_ = strip_area_cols(width_, nx_);
+    rows_ = strip_area_rows(height_, ny_);
+    tmpl_.resize(static_cast<std::size_t>(width_) * height_);
+    area_.resize(static_cast<std::size_t>(rows_) * row_len_);
+  }
+
+  void run(const ImageView& ref, const ImageView& cur, int x, int y, float c0, float scale, float gain, float shift,
+           float* out) {
+    for (int r = 0; r < height_; ++r)
+      for (int c = 0; c < width_; ++c) tmpl_[r * width_ + c] = (ref.at(x + c, y + r) - c0) * scale;
+    fill_area(cur, static_cast<std::int64_t>(x) + dx_min_, static_cast<std::int64_t>(y) + dy_min_, rows_,
+              width_ + nx_ - 1, row_len_, gain, shift, area_.data());
+    correlate_strip(tmpl_.data(), height_, width_, area_.data(), row_len_, nx_, ny_, out);
+  }
+
+ private:
+  int width_, height_, nx_, ny_, dx_min_, dy_min_, row_len_, rows_;
   std::vector<float> tmpl_, area_;
 };
 
@@ -137,9 +174,12 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
                       std::max<std::int64_t>(-s.search, -y_last), std::min<std::int64_t>(s.search, cur.height - n - g.y0)};
   const int m = (n % step == 0) ? n / step : 0;
   const int cell_cols = g.cols + std::max(m, 1) - 1;
-  const double cell_bytes = window.empty() ? 0.0
-                                           : 4.0 * std::max(m, 1) * cell_cols * static_cast<double>(window.width()) *
-                                                 static_cast<double>(window.height());
+  const double values = window.empty() ? 0.0 : static_cast<double>(window.width()) * static_cast<double>(window.height());
+  // Dense steps: per thread, the strips of one task of `chunk` blocks of a row (no ring of cells).
+  const bool use_strips = m >= kStripMinCells;
+  const int chunk =
+      std::clamp(static_cast<int>(std::min(1e9, kStripBytes / (4.0 * std::max(values, 1.0)))) - (m - 1), m, kStripChunk);
+  const double cell_bytes = use_strips ? 4.0 * threads * (chunk + m - 1) * values : 4.0 * std::max(m, 1) * cell_cols * values;
   if (m < 2 || window.empty() || cell_bytes > kMaxCellBytes) {  // no (affordable) cell structure: per point
     std::vector<double> centres(2 * count);
     const double half = 0.5 * (n - 1);
@@ -162,9 +202,11 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
   // Ring of m + band - 1 cell rows (the cell rows of one band of block rows); cell row r lives in
   // slot r % slots.
   const double row_bytes = cell_bytes / m;
-  const int band = static_cast<int>(std::clamp<double>(std::floor(kBandBytes / row_bytes) - (m - 1), 1.0, kBandRows));
+  const int band = use_strips ? kBandRows
+                              : static_cast<int>(std::clamp<double>(std::floor(kBandBytes / row_bytes) - (m - 1), 1.0,
+                                                                    kBandRows));
   const int slots = m + band - 1;
-  std::vector<float> cells(static_cast<std::size_t>(slots) * cell_cols * cell_values);
+  std::vector<float> cells(use_strips ? 0 : static_cast<std::size_t>(slots) * cell_cols * cell_values);
   auto cell_at = [&](std::int64_t r, std::int64_t c) {
     return cells.data() + (static_cast<std::size_t>(r % slots) * cell_cols + static_cast<std::size_t>(c)) * cell_values;
   };
@@ -186,25 +228,22 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
   std::vector<double> box_s(share_boxes ? static_cast<std::size_t>(box_cols * box_rows_max) : 0), box_q(box_s.size());
   const std::int64_t box_chunks = share_boxes ? (box_cols + kBoxChunk - 1) / kBoxChunk : 0;
 
-  const bool use_strips = m >= kStripMinCells;
-  const int chunk = std::clamp(static_cast<int>(kStripBytes / (8.0 * static_cast<double>(cell_values))) - (m - 1), m,
-                               kStripChunk);
   const std::int64_t chunks = (g.cols + chunk - 1) / chunk;
 
 #pragma omp parallel num_threads(threads)
   {
     CellCorrelator correlator(step, window);
+    StripCorrelator strip_correlator(step, n, window);
     PointMatcher matcher(s);
     std::vector<double> block_sums(cell_values);
-    std::vector<double> strips(use_strips ? static_cast<std::size_t>(chunk + m - 1) * cell_values : 0);
-    std::vector<const float*> column(m);
-    std::vector<const double*> strip_ptr(m);
+    std::vector<float> strips(use_strips ? static_cast<std::size_t>(chunk + m - 1) * cell_values : 0);
+    std::vector<const float*> parts(use_strips ? m : m * m);
     for (int row0 = 0; row0 < g.rows; row0 += band) {
       // Block rows row0 .. row1 - 1 need cell rows row0 .. row1 + m - 2; those before row0 + m - 1
       // were computed for the band before.
       const int row1 = std::min(g.rows, row0 + band);
       const int first_new = row0 == 0 ? 0 : row0 + m - 1;
-      const std::int64_t new_cells = static_cast<std::int64_t>(row1 + m - 1 - first_new) * cell_cols;
+      const std::int64_t new_cells = use_strips ? 0 : static_cast<std::int64_t>(row1 + m - 1 - first_new) * cell_cols;
 #pragma omp for schedule(dynamic, 4) nowait
       for (std::int64_t k = 0; k < new_cells; ++k) {
         const int r = first_new + static_cast<int>(k / cell_cols), c = static_cast<int>(k % cell_cols);
@@ -252,14 +291,14 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
           for (int c = j0; c < j1 + m - 1; ++c) {
             if (c < j1 && is_active(first + c)) last_active = c;
             if (c - last_active >= m) continue;
-            for (int p = 0; p < m; ++p) column[p] = cell_at(row + p, c);
-            strip_sum(column.data(), m, cell_values, strips.data() + static_cast<std::size_t>(c - j0) * cell_values);
+            strip_correlator.run(ref, cur, g.x0 + c * step, g.y0 + row * step, fc0, fscale, fgain, fshift,
+                                 strips.data() + static_cast<std::size_t>(c - j0) * cell_values);
           }
           for (int col = j0; col < j1; ++col) {
             const bool on = is_active(first + col);
             if (on) {
-              for (int q = 0; q < m; ++q) strip_ptr[q] = strips.data() + static_cast<std::size_t>(col - j0 + q) * cell_values;
-              block_sum_from_strips(strip_ptr.data(), m, cell_values, block_sums.data());
+              for (int q = 0; q < m; ++q) parts[q] = strips.data() + static_cast<std::size_t>(col - j0 + q) * cell_values;
+              sum_parts(parts.data(), m, cell_values, block_sums.data());
             }
             finish_block(row, col, on);
           }
@@ -271,9 +310,9 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
           const int row = row0 + static_cast<int>(b / g.cols), col = static_cast<int>(b % g.cols);
           const bool on = is_active(static_cast<std::ptrdiff_t>(row) * g.cols + col);
           if (on) {
-            std::fill(block_sums.begin(), block_sums.end(), 0.0);
             for (int p = 0; p < m; ++p)
-              for (int q = 0; q < m; ++q) add_cell(cell_at(row + p, col + q), cell_values, block_sums.data());
+              for (int q = 0; q < m; ++q) parts[p * m + q] = cell_at(row + p, col + q);
+            sum_parts(parts.data(), m * m, cell_values, block_sums.data());
           }
           finish_block(row, col, on);
         }
