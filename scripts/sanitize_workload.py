@@ -42,7 +42,8 @@ ref, cur = synthetic.pair((96, 96), field=synthetic.Translation(1.3, -0.7), nois
 
 # Every strategy and refinement once.
 for kw in (dict(), dict(strategy="propagate"), dict(refine="icgn"), dict(refine="icgn", shape="quadratic"),
-           dict(subpixel="gaussian_3point", fit_window=5, block=16, step=4)):
+           dict(subpixel="gaussian_3point", fit_window=5, block=16, step=4),
+           dict(block=16, step=2, search=4), dict(block=16, step=1, search=3, refine="icgn")):  # dense: strips
     f = optistrain.match(ref, cur, **kw)
     assert valid_fraction(f) > 0.9, (kw, valid_fraction(f))
     assert np.isfinite(f.u).all() and np.isfinite(f.score).all()

@@ -232,8 +232,9 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
 
 #pragma omp parallel num_threads(threads)
   {
-    CellCorrelator correlator(step, window);
-    StripCorrelator strip_correlator(step, n, window);
+    // Only the path taken gets its buffers (each holds a search area: large for large windows).
+    CellCorrelator correlator(step, use_strips ? Window{} : window);
+    StripCorrelator strip_correlator(step, n, use_strips ? window : Window{});
     PointMatcher matcher(s);
     std::vector<double> block_sums(cell_values);
     std::vector<float> strips(use_strips ? static_cast<std::size_t>(chunk + m - 1) * cell_values : 0);
