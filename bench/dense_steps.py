@@ -18,7 +18,8 @@ and the ratios within one run. The RMS of |u - truth| (valid points) is the accu
 
 Run ``python bench/dense_steps.py [--size 512] [--repeats 3] [--icgn]``; prints a Markdown table
 (copied into ``bench/results/dense_steps.md``). ``bench/with_package.py`` runs it against another
-build (before/after).
+build (before/after); ``--save A.npz`` keeps every run's u and status, and
+``--compare A.npz B.npz`` prints the largest |u_A - u_B| per run (how much two builds differ).
 """
 
 from __future__ import annotations
@@ -66,6 +67,16 @@ def rms_error(centres, u, valid) -> float:
     return float(np.sqrt(np.mean(np.sum(err ** 2, axis=1))))
 
 
+def compare(a_path: str, b_path: str) -> None:
+    """Largest |u_A - u_B| (px) and the number of status changes, per saved run."""
+    a, b = np.load(a_path), np.load(b_path)
+    for key in sorted(k for k in a.files if k.endswith("_u")):
+        run = key[:-2]
+        du = np.abs(a[key] - b[key])
+        print(f"{run}: max |du| {du.max():.2e} px over {len(du)} points, "
+              f"{int(np.sum(a[run + '_status'] != b[run + '_status']))} status changes")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=512, help="image side (px), default 512")
@@ -74,7 +85,12 @@ def main() -> None:
     ap.add_argument("--search", type=int, default=16, help="search half-width (px), default 16")
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--icgn", action="store_true", help="also time match() with IC-GN (the defaults)")
+    ap.add_argument("--save", metavar="NPZ", help="write every run's u and status to this file")
+    ap.add_argument("--compare", nargs=2, metavar="NPZ", help="compare two --save files and exit")
     args = ap.parse_args()
+    if args.compare:
+        return compare(*args.compare)
+    saved = {}
     ref, cur = synthetic.pair((args.size, args.size), FIELD, noise=1.0, seed=args.seed)
     ref, cur = ref.astype(np.float32), cur.astype(np.float32)
     print(f"# Full search against the step ({datetime.date.today()}, {args.size}² pair, block {BLOCK}, "
@@ -92,11 +108,15 @@ def main() -> None:
                                                       refine=None), args.repeats)
         row = [str(step), f"{n:,}", f"{1e6 * wall / n:.2f}", f"{1e6 * cpu / n:.2f}", f"{1e6 * cpu_m / n:.2f}",
                f"{rms_error(fm.points, fm.u, fm.valid):.4f}"]
+        saved.update({f"csm_step{step}_u": fm.u, f"csm_step{step}_status": fm.status})
         if args.icgn:
             _, cpu_i, fi = timed(lambda: optistrain.match(ref, cur, block=BLOCK, step=step, search=args.search),
                                  args.repeats)
             row += [f"{1e6 * cpu_i / n:.2f}", f"{rms_error(fi.points, fi.u, fi.valid):.4f}"]
+            saved.update({f"icgn_step{step}_u": fi.u, f"icgn_step{step}_status": fi.status})
         print("| " + " | ".join(row) + " |", flush=True)
+    if args.save:
+        np.savez(args.save, **saved)
 
 
 if __name__ == "__main__":
