@@ -1,8 +1,8 @@
 // Full search on a block grid with correlations shared between overlapping blocks.
 // With a'' = (a - c0) g and b'' = (gain * b + offset - c1) g (c0, c1: one grey level of each image
 // for the whole grid, g: a power of two), sum_block a'' b'' (dx, dy) = sum over the block's cells
-// of sum_cell a'' b'' (dx, dy); the CSM follows from these sums and per-block box sums (csm.cpp,
-// RawCorrelation).
+// of sum_cell a'' b'' (dx, dy) (or, at dense steps, over its column strips); the CSM follows from
+// these sums and per-block box sums (csm.cpp, RawCorrelation).
 #include "optistrain/match/match_grid.hpp"
 
 #include <omp.h>

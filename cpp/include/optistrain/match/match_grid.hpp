@@ -22,7 +22,11 @@ struct BlockGrid {
 // union of m x m cells of step x step pixels, each shared by up to m^2 blocks: the correlation
 // of each cell with the search window is computed once, and a block's is the sum of its cells'
 // (m^2 times fewer multiply-adds). Cells are computed one grid row at a time (memory: m rows of
-// cells), in parallel within a row, so results do not depend on the thread count.
+// cells), in parallel within a row, so results do not depend on the thread count. At dense steps
+// (m >= 5: block 16 at steps 1 and 2), a block's sums are instead those of its m column strips
+// (block rows x step columns), each correlated once and shared by the m blocks of a grid row that
+// contain it, so the cost per point does not grow as the step falls. Either way each block's sums
+// are the plain sums of its own parts in a fixed order: the same for any thread count or tiling.
 // Throws std::invalid_argument unless rows, cols, step >= 1 and every n-pixel block of the grid
 // lies inside `ref` (checked in 64 bits). match_grid calls it before any work.
 void validate(const BlockGrid& grid, const ImageView& ref, int n);
