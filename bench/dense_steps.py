@@ -94,7 +94,8 @@ def main() -> None:
     ref, cur = synthetic.pair((args.size, args.size), FIELD, noise=1.0, seed=args.seed)
     ref, cur = ref.astype(np.float32), cur.astype(np.float32)
     print(f"# Full search against the step ({datetime.date.today()}, {args.size}² pair, block {BLOCK}, "
-          f"search ±{args.search}, seed {args.seed}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}, {optistrain.__file__})\n")
+          f"search ±{args.search}, seed {args.seed}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}, "
+          f"{optistrain.__file__})\n")
     cols = ["step", "points", "match_grid wall µs/pt", "match_grid CPU µs/pt", "match(CSM) CPU µs/pt",
             "RMS err match(CSM) (px)"]
     if args.icgn:

@@ -174,12 +174,15 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
                       std::max<std::int64_t>(-s.search, -y_last), std::min<std::int64_t>(s.search, cur.height - n - g.y0)};
   const int m = (n % step == 0) ? n / step : 0;
   const int cell_cols = g.cols + std::max(m, 1) - 1;
-  const double values = window.empty() ? 0.0 : static_cast<double>(window.width()) * static_cast<double>(window.height());
+  const double values =
+      window.empty() ? 0.0 : static_cast<double>(window.width()) * static_cast<double>(window.height());
   // Dense steps: per thread, the strips of one task of `chunk` blocks of a row (no ring of cells).
   const bool use_strips = m >= kStripMinCells;
   const int chunk =
-      std::clamp(static_cast<int>(std::min(1e9, kStripBytes / (4.0 * std::max(values, 1.0)))) - (m - 1), m, kStripChunk);
-  const double cell_bytes = use_strips ? 4.0 * threads * (chunk + m - 1) * values : 4.0 * std::max(m, 1) * cell_cols * values;
+      std::clamp(static_cast<int>(std::min(1e9, kStripBytes / (4.0 * std::max(values, 1.0)))) - (m - 1), m,
+                 kStripChunk);
+  const double cell_bytes =
+      use_strips ? 4.0 * threads * (chunk + m - 1) * values : 4.0 * std::max(m, 1) * cell_cols * values;
   if (m < 2 || window.empty() || cell_bytes > kMaxCellBytes) {  // no (affordable) cell structure: per point
     std::vector<double> centres(2 * count);
     const double half = 0.5 * (n - 1);
@@ -298,7 +301,8 @@ void match_grid(const ImageView& ref, const ImageView& cur, const BlockGrid& g, 
           for (int col = j0; col < j1; ++col) {
             const bool on = is_active(first + col);
             if (on) {
-              for (int q = 0; q < m; ++q) parts[q] = strips.data() + static_cast<std::size_t>(col - j0 + q) * cell_values;
+              for (int q = 0; q < m; ++q)
+                parts[q] = strips.data() + static_cast<std::size_t>(col - j0 + q) * cell_values;
               sum_parts(parts.data(), m, cell_values, block_sums.data());
             }
             finish_block(row, col, on);
