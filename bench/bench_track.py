@@ -14,7 +14,8 @@
    time split into reading, matching and writing, and the resident memory (VmRSS) sampled after
    every frame: its growth over the run shows whether memory stays flat with sequence length.
 3. Pipeline (``--sections pipeline``): a 24 Mpx (6000 x 4000) 8-bit TIFF stack tracked with the
-   default settings (the default block for that size), CSM and ``refine="icgn"``, with the frame
+   default settings (the default block for that size), CSM and ``refine="icgn"`` (with
+   ``icgn_start`` "search" and the default "prediction"), with the frame
    read-ahead on and off (``sequence.READ_AHEAD``; results compared bit for bit): frames/s, CPU
    time per frame and the median per-frame split of ``Track.timing["frames"]`` (read, match,
    refine, post-processing, write).
@@ -150,12 +151,15 @@ def pipeline(folder: Path, frames: int, repeats: int) -> list[str]:
              f"`{uptime()}`.", "",
              "| refine | read-ahead | points | s/frame (wall) | frames/s | CPU s/frame | read | wait | match | refine | "
              "post | write |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for refine in (None, "icgn"):
+    for refine, extra in ((None, {}), ("icgn", {"icgn_start": "search"}), ("icgn", {})):
         runs, first = {True: [], False: []}, None
+        label = refine or "none (CSM)"
+        if extra:
+            label += f" (icgn_start {extra['icgn_start']})"
         for _ in range(repeats):
             for ahead in (True, False):
                 sequence.READ_AHEAD = ahead
-                t, wall, cpu = timed_track(stack, refine=refine, out=folder / "run.h5", overwrite=True)
+                t, wall, cpu = timed_track(stack, refine=refine, out=folder / "run.h5", overwrite=True, **extra)
                 u = np.asarray(t.u)
                 if first is None:
                     first = u
@@ -170,7 +174,7 @@ def pipeline(folder: Path, frames: int, repeats: int) -> list[str]:
             split = np.median(np.stack([r[2]["frames"][1:] for r in rs]), axis=(0, 1))
             wait = float(np.median([r[2]["read_wait"] for r in rs])) / (frames - 1)
             read, match, ref, post, write = split
-            lines.append(f"| {refine or 'none (CSM)'} | {'on' if ahead else 'off'} | {len(t.points)} | {wall:.2f} | "
+            lines.append(f"| {label} | {'on' if ahead else 'off'} | {len(t.points)} | {wall:.2f} | "
                          f"{1 / wall:.2f} | {cpu:.2f} | {read:.3f} | {wait:.3f} | {match:.3f} | {ref:.3f} | "
                          f"{post:.3f} | {write:.3f} |")
             print(lines[-1], flush=True)

@@ -131,6 +131,8 @@ def test_track_on_cluster_is_bitwise_local(client, frames, folder, case):
     if bound is not None:
         assert final_error(remote) < bound
     assert remote.timing["cluster_tiles"] >= len(frames)
+    if case == "icgn_roi":  # IC-GN from the prediction ran in the tiles, with the local result
+        assert remote.timing["started"] == local.timing["started"] > 0
 
 
 def test_track_frame_error_from_a_worker(client, frames, tmp_path):

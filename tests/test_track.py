@@ -236,6 +236,50 @@ def test_refined_track_gradient_and_shape_strain(update):
         optistrain.strain(plain, method="shape")
 
 
+def test_icgn_start_from_the_prediction():
+    """icgn_start = "prediction" (the default): IC-GN from the predicted sub-pixel displacement, no
+    CSM search, for the points refined in the previous frame against the same base; the result moves
+    by the order of IC-GN's tolerance (1e-3 px) from searching every frame, for every thread count."""
+    fields = [synthetic.uniaxial(0.02 * k / 11, 0.3, center=CENTRE, translation=(3.0 * k / 11, 4.0 * k / 11))
+              for k in range(12)]
+    frames = list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=3))
+    opts = dict(block=32, step=16, search=4, update=4, refine="icgn", progress=False)
+    started = optistrain.track(frames, **opts)
+    searched = optistrain.track(frames, icgn_start="search", **opts)
+    assert started.settings["icgn_start"] == "prediction" and searched.settings["icgn_start"] == "search"
+    assert searched.timing["started"] == 0
+    # frames 2-4, 6-8, 10 and 11 start from the prediction (1, 5 and 9 are a base's first): measured
+    # every point of them
+    assert started.timing["started"] == 8 * len(started.points)
+    np.testing.assert_array_equal(started.valid, searched.valid)
+    # measured 1.7e-4 px
+    assert np.abs(started.u - searched.u)[started.valid].max() < 2.5e-4
+    assert final_rms(started, fields) < 0.01
+    two = optistrain.track(frames, threads=2, **opts)
+    np.testing.assert_array_equal(two.u, started.u)
+    np.testing.assert_array_equal(two.gradient, started.gradient)
+
+
+def test_icgn_start_searches_where_the_prediction_misses():
+    """A jump of 2.6 px that the prediction cannot know: IC-GN from the prediction fails (it may move
+    1 px from its start), those points are searched as before and none is lost (no re-search)."""
+    xs = [0.3 * k for k in range(5)] + [1.2 + 0.3 + 2.6 + 0.3 * k for k in range(4)]
+    fields = [synthetic.Translation(x, 0.0) for x in xs]
+    frames = list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=3))
+    opts = dict(block=32, step=16, search=4, update="first", refine="icgn", research=None, progress=False)
+    started = optistrain.track(frames, **opts)
+    searched = optistrain.track(frames, icgn_start="search", **opts)
+    np.testing.assert_array_equal(started.valid, searched.valid)
+    assert started.valid[5].mean() > 0.9
+    truth = np.array([xs[5], 0.0])
+    assert rms((started.u[5] - truth)[started.valid[5]]) < 0.008  # measured 0.0054 px
+    assert np.abs(started.u - searched.u)[started.valid].max() < 1.7e-4  # measured 1.1e-4 px
+    # the prediction misses by 2.6 px in frames 5 (the jump) and 6 (the velocity it implies); frames
+    # 2-4, 7 and 8 start from it
+    textured = int(started.valid[2].sum())
+    assert 0.9 * 5 * textured <= started.timing["started"] <= 5 * textured
+
+
 def test_icgn_track_stays_locked_under_large_strain():
     """15 % uniaxial strain (Poisson 0.4) over 31 frames with a base update every 5 frames: the
     rigid-block CSM loses sub-pixel accuracy (measured 0.23 px RMS at the end), IC-GN stays at the

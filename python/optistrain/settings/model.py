@@ -141,6 +141,10 @@ class TrackSettings:
                                   "where a neighbour agrees); 'widen' only widens around each point's prediction; "
                                   "none: lost points stay lost (the paper's method)", "str",
                                   choices=("neighbours", "widen", None))
+    icgn_start: str = option("prediction", "with refine = 'icgn', where a point refined in the previous frame against "
+                             "the same base starts IC-GN: 'prediction' from its predicted sub-pixel displacement, "
+                             "without the CSM search (where IC-GN then fails it is searched as before); 'search' "
+                             "from the CSM search every frame", "str", choices=("prediction", "search"))
     max_search: int = option(64, "largest search half-width of the re-search (bounded by the image); only points "
                              "valid in the previous frame are widened", "int", unit="px", minimum=1, maximum=65536)
     scale: float | None = option(None, "millimetres per pixel (a known uniform scale, when there is no calibration)",

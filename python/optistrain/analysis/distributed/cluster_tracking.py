@@ -186,11 +186,13 @@ def _part(request: PointRequest, part: slice) -> PointRequest:
     """The tile `part` of a request (the roi and the frame's mask travel separately, scattered once)."""
     cut = lambda a: None if a is None else a[part]  # noqa: E731
     return PointRequest(request.centres[part], cut(request.search_centres), cut(request.active),
-                        cut(request.seed_gradient), block=request.block, normalize=request.normalize, roi=None)
+                        cut(request.seed_gradient), block=request.block, normalize=request.normalize, roi=None,
+                        start=cut(request.start))
 
 
 def _joined(results: list[PointResult]) -> PointResult:
     """Tiles' results in order, as one."""
     join = lambda name: (None if getattr(results[0], name) is None  # noqa: E731
                          else np.concatenate([getattr(r, name) for r in results]))
-    return PointResult(join("d"), join("score"), join("status"), join("gradient"), join("refined"))
+    return PointResult(join("d"), join("score"), join("status"), join("gradient"), join("refined"),
+                       started=sum(r.started for r in results))

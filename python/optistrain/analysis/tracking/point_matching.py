@@ -3,6 +3,14 @@ others (CSM search around its own search centre, Gaussian sub-pixel fit, optiona
 points can be split into tiles and measured anywhere (another thread, process or machine) with the
 same result bit for bit. The tracker does everything that couples points (outliers, smoothing,
 filling lost points, base-image decisions) around it.
+
+With IC-GN a point may instead start from a sub-pixel prediction (``PointRequest.start``, what
+DICe and Ncorr do between frames): IC-GN runs directly from it, without the CSM search, and the
+point keeps the result where IC-GN converged (which bounds the move from the start by the refine
+settings' ``max_shift``, 1 px), the result lies within the search window around its search centre
+and the CSM at the nearest integer displacement is a valid peak value (it is the point's score,
+as after a search). Every other such point goes through the search and IC-GN as if it had no
+start, so a start never loses a point that the search would have found.
 """
 
 from __future__ import annotations
@@ -43,6 +51,9 @@ class PointRequest:
         over `roi`): computed where both images are, so a cluster worker computes it itself.
     roi : (H, W) bool ndarray or None
         Region of interest of the brightness map (None: the whole image).
+    start : (n, 2) float64 or None
+        With IC-GN: the sub-pixel displacement (px) IC-GN starts from directly, without the CSM
+        search; NaN rows (or None: all) take the search.
     """
 
     centres: np.ndarray
@@ -53,13 +64,15 @@ class PointRequest:
     block: int = 0
     normalize: bool = False
     roi: np.ndarray | None = None
+    start: np.ndarray | None = None
 
 
 @dataclass
 class PointResult:
     """Per-point results: displacement since the base (px), CSM score, status, and with IC-GN the
     gradient since the base and whether each point converged; `refine_seconds`: the wall time of
-    the IC-GN part (0 without it; where it was measured, e.g. not a cluster's joined tiles)."""
+    the IC-GN part (0 without it; where it was measured, e.g. not a cluster's joined tiles);
+    `started`: how many points kept the IC-GN result from their ``start`` (no search)."""
 
     d: np.ndarray
     score: np.ndarray
@@ -67,6 +80,7 @@ class PointResult:
     gradient: np.ndarray | None = None
     refined: np.ndarray | None = None
     refine_seconds: float = 0.0
+    started: int = 0
 
 
 def measure_points(base_image: np.ndarray, image: np.ndarray, request: PointRequest,
@@ -82,16 +96,73 @@ def measure_points(base_image: np.ndarray, image: np.ndarray, request: PointRequ
     if request.normalize:
         gain, offset = brightness_map(base_image, image, request.roi)
         match_settings = struct_copy(match_settings, gain=gain, offset=offset)
-    d, score, status = core.match_points(base_image, image, request.centres, request.search_centres, request.active,
-                                         match_settings)
+    n = len(request.centres)
+    hit = None
     if request.frame_mask is not None:  # a candidate block could hold masked pixels: no measurement
         around = request.centres if request.search_centres is None else request.centres + request.search_centres
         hit = blocks_touching(request.frame_mask, around, request.block,
                               match_settings.search + match_margin(match_settings.fit_window))
+    started = None
+    if refine_settings is not None and request.start is not None:
+        started = np.isfinite(request.start).all(axis=1)
+        if request.active is not None:
+            started &= request.active.astype(bool)
+        if hit is not None:
+            started &= ~hit
+        if not started.any():
+            started = None
+    refine_seconds = 0.0
+    if started is not None:
+        if spline is None:
+            clock = time.perf_counter()
+            spline = core.BSplineImage(image, refine_settings.threads)
+            refine_seconds += time.perf_counter() - clock
+        direct, direct_seconds = _from_start(base_image, image, spline, request, np.flatnonzero(started),
+                                             match_settings, refine_settings)
+        refine_seconds += direct_seconds
+        kept, d_kept, score_kept, gradient_kept = direct
+        started[:] = False
+        started[kept] = True
+        active = ~started if request.active is None else (request.active.astype(bool) & ~started)
+        searched = active.astype(np.uint8)
+    else:
+        searched = request.active
+    d, score, status = core.match_points(base_image, image, request.centres, request.search_centres, searched,
+                                         match_settings)
+    if hit is not None:
         status[hit & (status != int(Status.outside))] = int(Status.outside)
     if refine_settings is None:
         return PointResult(d, score, status)
     clock = time.perf_counter()
     gradient, _, _, _ = refine_icgn(base_image, image if spline is None else spline, request.centres, d, status,
                                     refine_settings, gradient=request.seed_gradient)
-    return PointResult(d, score, status, gradient, status == int(Status.ok), time.perf_counter() - clock)
+    refine_seconds += time.perf_counter() - clock
+    if started is not None:
+        d[kept], score[kept], status[kept], gradient[kept] = d_kept, score_kept, int(Status.ok), gradient_kept
+    return PointResult(d, score, status, gradient, status == int(Status.ok), refine_seconds,
+                       0 if started is None else int(started.sum()))
+
+
+def _from_start(base_image: np.ndarray, image: np.ndarray, spline: core.BSplineImage, request: PointRequest,
+                idx: np.ndarray, match_settings: core.MatchSettings, refine_settings: core.RefineSettings):
+    """IC-GN of the points `idx` from ``request.start``; returns ((kept indices, their displacements
+    (px), CSM scores, gradients), the IC-GN wall seconds). Kept: converged, within ``search`` px of
+    the search centre in each component, and the CSM at the nearest integer displacement a valid
+    peak value (not low_score, outside or low_texture)."""
+    centres = np.ascontiguousarray(request.centres[idx])
+    d = np.array(request.start[idx], dtype=np.float64)
+    status = np.full(len(idx), int(Status.ok), np.uint8)
+    seed = None if request.seed_gradient is None else request.seed_gradient[idx]
+    clock = time.perf_counter()
+    gradient, _, _, _ = refine_icgn(base_image, spline, centres, d, status, refine_settings, gradient=seed)
+    seconds = time.perf_counter() - clock
+    converged = status == int(Status.ok)
+    if request.search_centres is not None:
+        converged &= (np.abs(d - request.search_centres[idx]) <= match_settings.search).all(axis=1)
+    # The score a search would report: the CSM at the integer peak, here the one nearest the result
+    # (a one-candidate search, whose peak is on its window's edge by construction).
+    nearest = np.ascontiguousarray(np.rint(d), dtype=np.int32)
+    _, score, peak = core.match_points(base_image, image, centres, nearest, converged.astype(np.uint8),
+                                       struct_copy(match_settings, search=0))
+    kept = converged & (peak == int(Status.search_edge))
+    return (idx[kept], d[kept], score[kept], gradient[kept]), seconds

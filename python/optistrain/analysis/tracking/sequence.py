@@ -81,6 +81,8 @@ def run_record(s: Settings, shape: tuple[int, int], roi: bool, scale: float | No
                   median_eps=s.match.median_eps, research=t.research)
     if t.research is not None:  # a file stored before the option existed resumes with research = None
         record["max_search"] = t.max_search
+    if s.refine.refine == "icgn":
+        record["icgn_start"] = t.icgn_start
     return record
 
 
@@ -310,6 +312,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
 
     def build(complete: bool) -> Track:
         timing["researched"] = tracker.researched
+        timing["started"] = tracker.started
         timing["read_wait"] = 0.0 if reader is None else reader.waited
         timing["frames"] = np.frombuffer(frame_seconds, dtype=np.float64).reshape(-1, len(FRAME_SPLIT)).copy()
         if writer is not None:
@@ -460,7 +463,7 @@ FRAME_SPLIT = ("read", "match", "refine", "post", "write")
 def new_timing() -> dict:
     """Track.timing before the first frame (its keys are documented on :class:`~optistrain.Track`)."""
     return {"read": 0.0, "read_wait": 0.0, "match": 0.0, "refine": 0.0, "post": 0.0, "write": 0.0, "researched": 0,
-            "frames": np.zeros((0, len(FRAME_SPLIT)))}
+            "started": 0, "frames": np.zeros((0, len(FRAME_SPLIT)))}
 
 
 def _stored_run(out) -> Track:

@@ -46,6 +46,7 @@ class TrackerState:
     status_prev: np.ndarray | None = None    # (n,) statuses of the previous frame (who may be widened)
     base_mask: np.ndarray | None = None      # (H, W) masked pixels of the base image (masked arrays)
     base_active: np.ndarray | None = None    # (n,) uint8 points measured against this base (None: all)
+    matched: bool = False                    # the previous frame was matched against this base
 
 
 def base_quality(previous, base_index: int) -> float | None:
@@ -74,6 +75,7 @@ class Tracker:
         self.active_u8 = None if active.all() else active.astype(np.uint8)
         self.state: TrackerState | None = None
         self.researched = 0  # points measured again by the re-search of lost points, all frames
+        self.started = 0     # points that kept IC-GN from their predicted start (no search), all frames
         # Wall seconds of the last frame: CSM matching (with the re-search), IC-GN, and the rest of
         # step() (outliers, smoothing, filling, fraction, gradients, base decision, a new base's
         # texture threshold). On a cluster "match" is the wait for the tiles, IC-GN included.
@@ -149,8 +151,10 @@ class Tracker:
             self.refine.min_std = st.min_std
             seed = self.seed_gradient()
         request = PointRequest(st.centres, search_centres, st.base_active, seed, frame_mask=mask, block=self.block,
-                               normalize=m.normalize, roi=usable_pixels(self.roi, st.base_mask, mask))
+                               normalize=m.normalize, roi=usable_pixels(self.roi, st.base_mask, mask),
+                               start=self.icgn_start(d_pred))
         result = self._measure(st.base_image, image, request, s, self.refine)
+        self.started += result.started
         if self.s.track.research is not None:
             self.researched += research(self._measure, st.base_image, image, request, result, s, self.refine,
                                         grid_shape=self.grid_shape, d_pred=d_pred, mode=self.s.track.research,
@@ -179,7 +183,21 @@ class Tracker:
             st.u_prev2, st.u_prev = st.u_prev, u
             st.gradient_prev = gradient
             st.status_prev = status
+            st.matched = True
         return u, score, status, updated, gradient
+
+    def icgn_start(self, d_pred: np.ndarray) -> np.ndarray | None:
+        """Sub-pixel IC-GN starts (``icgn_start = "prediction"``): the predicted displacement since
+        the base of the points refined (``ok``) in the previous frame against the same base, NaN
+        elsewhere; None (every point searched) without IC-GN, on a base's first frame, or with
+        ``icgn_start = "search"``. Stored results only, so a resumed run is identical."""
+        st = self.state
+        if self.refine is None or self.s.track.icgn_start != "prediction" or not st.matched:
+            return None
+        start = np.full_like(d_pred, np.nan)
+        refined = st.status_prev == int(Status.ok)
+        start[refined] = d_pred[refined]
+        return start
 
     def total_gradient(self, d: np.ndarray, grad_b: np.ndarray, refined: np.ndarray) -> np.ndarray:
         """Total gradient since frame 0 from the gradient since the base: F = (I + G_b) F_base.
@@ -221,6 +239,7 @@ class Tracker:
         if T - 1 > base_index:
             st.u_prev = previous.u[T - 1].copy()
             st.u_prev2 = previous.u[T - 2].copy()
+            st.matched = True
             if self.refine is not None:
                 st.gradient_prev = g[T - 1].copy()
 
