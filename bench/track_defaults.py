@@ -42,6 +42,7 @@ import optistrain  # noqa: E402
 from optistrain import synthetic  # noqa: E402
 
 CONFIGS = [("CSM fits (refine none)", {"refine": None}),
+           ("IC-GN affine, smooth 0.5, icgn_start search", {"refine": "icgn", "smooth": 0.5, "icgn_start": "search"}),
            ("IC-GN affine, smooth 0.5", {"refine": "icgn", "smooth": 0.5}),
            ("IC-GN affine, smooth 0", {"refine": "icgn", "smooth": 0.0}),
            ("default", {})]
