@@ -490,11 +490,14 @@ def read_attr(path, name: str):
 # Settings added after the first release of the format, with the value that runs stored before them
 # were computed with: a stored run without the key is resumable when the key has this value now.
 _ADDED_SETTINGS = {"prefilter": 0.0, "strategy": "full"}
+# The same for settings stored only with refine = "icgn".
+_ADDED_ICGN_SETTINGS = {"icgn_start": "search"}
 
 
 def check_resumable(previous, settings: dict, source: str, length: int | None) -> None:
     """Raise ValueError unless the stored run can be continued with these settings and frames."""
-    stored, wanted = _canonical({**_ADDED_SETTINGS, **previous.settings}), _canonical(settings)
+    added = {**_ADDED_SETTINGS, **(_ADDED_ICGN_SETTINGS if previous.settings.get("refine") == "icgn" else {})}
+    stored, wanted = _canonical({**added, **previous.settings}), _canonical(settings)
     wanted["threads_note"] = stored.get("threads_note")
     diff = sorted(k for k in set(stored) | set(wanted) if stored.get(k) != wanted.get(k))
     if diff:
