@@ -96,7 +96,6 @@ def measure_points(base_image: np.ndarray, image: np.ndarray, request: PointRequ
     if request.normalize:
         gain, offset = brightness_map(base_image, image, request.roi)
         match_settings = struct_copy(match_settings, gain=gain, offset=offset)
-    n = len(request.centres)
     hit = None
     if request.frame_mask is not None:  # a candidate block could hold masked pixels: no measurement
         around = request.centres if request.search_centres is None else request.centres + request.search_centres

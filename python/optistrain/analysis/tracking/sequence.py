@@ -189,7 +189,11 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     :mod:`optistrain.analysis.tracking.base_update`. With ``refine="icgn"`` each frame's CSM
     estimates (against the base, at the blocks' lattice positions there) seed an IC-GN refinement
     against the base image, before outlier replacement and smoothing; points whose refinement
-    fails keep the CSM estimate and are ``refine_failed`` for that frame. Each subset's shape is
+    fails keep the CSM estimate and are ``refine_failed`` for that frame. With ``icgn_start =
+    "prediction"`` (the default) a point refined in the previous frame against the same base skips
+    the CSM search: IC-GN starts from its predicted sub-pixel displacement, and only where that
+    fails (or leaves the search window) is the point searched as above; ``Track.timing["started"]``
+    counts the points kept from their start. Each subset's shape is
     seeded with the previous frame's gradient since the same base (from the stored total
     gradients, so a resumed run is identical). After a base update the subsets are square in the
     new base again, at the points' current positions, so the strain since the base stays small
