@@ -44,6 +44,7 @@ Run from the repository root::
     python bench/hard_images.py --configs default "icgn affine" --rows sin Sample
     python bench/hard_images.py > bench/results/hard_images.md
     python bench/hard_images.py --timing        # the defaults' cost on a 1024 x 1024 pair
+    python bench/hard_images.py --capture       # per row: what decided the default's prefilter
 
 The table is printed (markdown); ``bench/results/hard_images.md`` keeps a run.
 """
@@ -329,6 +330,34 @@ def timing() -> None:
         print(f"{label}: {np.median(seconds):.3f} s wall (median of 3)")
 
 
+def capture_table(quick: bool, only) -> None:
+    """The default's unfiltered-pass figures behind ``prefilter = None`` per row (all its pairs): capture
+    range (px, min-max), share of seeds moved beyond it (max), q (max), and how many pairs were prefiltered."""
+    seen = []
+    match = optistrain.match
+
+    def recording(*args, **kw):
+        f = match(*args, **kw)
+        seen.append(f.settings)
+        return f
+
+    optistrain.match = recording
+    try:
+        print("| row | capture range (px) | far seeds (max) | q (max) | prefiltered pairs |\n|---|---|---|---|---|")
+        for label, _, cell in rows(quick):
+            if only and not any(label.startswith(r) for r in only):
+                continue
+            seen.clear()
+            cell("default")
+            auto = [st for st in seen if st.get("prefilter_auto")]
+            cap = [st["capture"] for st in auto]
+            print(f"| {label} | {min(cap):.2f}-{max(cap):.2f} | {max(st['far_seeds'] for st in auto):.4f} | "
+                  f"{max(st['noise_ratio'] for st in auto):.2f} | {sum(st['prefilter'] > 0 for st in auto)} / {len(auto)} |",
+                  flush=True)
+    finally:
+        optistrain.match = match
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer frames per row (smoke run)")
@@ -337,9 +366,15 @@ def main() -> None:
     parser.add_argument("--peers", nargs="*", default=list(PEERS), choices=list(PEERS))
     parser.add_argument("--rows", nargs="*", help="only the rows whose label starts with one of these")
     parser.add_argument("--timing", action="store_true", help="only the cost of the defaults on a 1024^2 pair")
+    parser.add_argument("--capture", action="store_true",
+                        help="per row, what decided prefilter = None: the texture's capture range and the share of "
+                             "seeds IC-GN moved beyond it (optistrain.analysis.capture), the noise ratio q")
     args = parser.parse_args()
     if args.timing:
         timing()
+        return
+    if args.capture:
+        capture_table(args.quick, args.rows)
         return
     methods = list(args.configs) + list(args.peers)
     t0 = time.perf_counter()

@@ -12,6 +12,7 @@ from ..data.field import Field
 from ..native import core, match_struct, propagation_struct
 from ..settings import SEARCH_PAIR, Settings, with_overrides
 from ..settings.docs import options_section
+from .capture import FAR_SEEDS, capture_radius, far_seed_fraction, texture_frequency
 from .distributed.pair import match_in_tiles
 from .distributed.pair_refine import refine_in_tiles
 from .distributed.tiles import check_tiles
@@ -145,13 +146,16 @@ def match(ref, cur, settings: Settings | None = None, *, roi=None, search_centre
     if s.match.prefilter is not None:
         return _match(ref, cur, s, **geometry)[0]
     # prefilter = None: match unfiltered, measure the noise from IC-GN's ZNCC, and match again
-    # with the prefilter where the noise dominates the speckle's gradients (analysis/noise.py).
+    # with the prefilter where the noise dominates the speckle's gradients (analysis/noise.py) or
+    # where IC-GN moved its seeds beyond what the texture lets it do reliably (analysis/capture.py).
     field, noise = _match(ref, cur, s.replace(prefilter=0.0), warn=False, **geometry)
-    if noise is not None and noise.noisy:
-        field = _match(ref, cur, s.replace(prefilter=AUTO_PREFILTER), warn=False, **geometry)[0]
     if noise is not None:
-        field.settings.update(prefilter_auto=True, noise_sigma=noise.sigma, noise_ratio=noise.ratio,
-                              noise_displacement=noise.displacement)
+        diagnosis = dict(prefilter_auto=True, noise_sigma=noise.sigma, noise_ratio=noise.ratio,
+                         noise_displacement=noise.displacement, capture=field.settings["capture"],
+                         far_seeds=field.settings["far_seeds"])
+        if noise.noisy or diagnosis["far_seeds"] > FAR_SEEDS:
+            field = _match(ref, cur, s.replace(prefilter=AUTO_PREFILTER), warn=False, **geometry)[0]
+        field.settings.update(diagnosis)   # the unfiltered pass's figures, which took the decision
     return field
 
 
@@ -219,8 +223,11 @@ def _match(ref, cur, s: Settings, *, roi, search_centres, calibration, client, t
         spline = core.BSplineImage(cur, rs.threads)
         in_tiles = None if client is None else functools.partial(refine_in_tiles, client, grid_shape=grid_shape,
                                                                  tiles=tiles)
+        seeds = u.copy()
         grad, iterations, zncc, _ = refine_icgn(ref, spline, centres, u, status, rs, refine_points=in_tiles)
         noise = noise_estimate(ref, centres, block, zncc, iterations > 0)
+        capture = capture_radius(texture_frequency(ref, noise.sigma))
+        far_seeds = far_seed_fraction(seeds, u, (iterations > 0) & (status == int(core.Status.ok)), capture)
         if s.refine.refine_retry:
             retry_from_neighbours(ref, spline, centres, u, status, grad, iterations, zncc, grid_shape, rs,
                                   refine_points=in_tiles)
@@ -254,6 +261,8 @@ def _match(ref, cur, s: Settings, *, roi, search_centres, calibration, client, t
     if refining:
         record["refine_retry"] = s.refine.refine_retry
         record["recovered_small"] = recovered_small   # points recovered with half-size subsets
+        record["capture"] = capture       # px: IC-GN's reliable range on this texture (analysis/capture.py)
+        record["far_seeds"] = far_seeds   # share of the subsets IC-GN moved beyond it
     field = Field(points=centres, u=u, score=score, status=status, grid_shape=grid_shape, settings=record, **extra)
     return field, noise
 

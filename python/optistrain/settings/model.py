@@ -92,8 +92,10 @@ class MatchSettings:
     prefilter: float | None = option(None, "Gaussian blur of both images before matching, sigma (0: off)", "float",
                                      unit="px", minimum=0.0, maximum=20.0,
                                      auto="1.0 where the noise measured by IC-GN dominates the speckle's gradients "
-                                     "(noise-to-gradient ratio > 1, optistrain.analysis.noise; the pair is matched "
-                                     "again), else 0; 0 without refine = 'icgn' and in track()")
+                                     "(noise-to-gradient ratio > 1, optistrain.analysis.noise) or IC-GN moved more "
+                                     "than 1 % of its seeds beyond the texture's capture range 1 / (4 f_rms) "
+                                     "(optistrain.analysis.capture); the pair is matched again; else 0; 0 without "
+                                     "refine = 'icgn' and in track()")
 
 
 @dataclass(frozen=True)
