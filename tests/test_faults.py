@@ -20,7 +20,7 @@ from optistrain.io import results_file
 from optistrain.io.hdf5 import ResultsFileError
 
 SHAPE = (96, 128)
-OPTS = dict(block=16, step=8, search=3, update=3, progress=False)
+OPTS = dict(block=16, step=8, search=3, update=3, refine=None, progress=False)   # the CSM mode: format v1 had no IC-GN gradient
 
 
 @pytest.fixture(scope="module")
@@ -115,6 +115,21 @@ def test_old_file_without_checksums_loads_resumes_and_reports_bad_values(frames,
             h5[name][index] = value
         with pytest.raises(ResultsFileError, match=message):
             optistrain.load(bad)
+
+
+def test_a_csm_run_resumes_in_the_csm_mode_with_the_default_refine(frames, tmp_path):
+    """A run stored in the CSM mode (the track default before IC-GN became it) resumed with
+    refine left at "auto" continues as it began, identical to the uninterrupted run."""
+    opts = {k: v for k, v in OPTS.items() if k != "refine"}
+    whole = optistrain.track(frames, refine=None, **opts)
+    out = tmp_path / "csm.h5"
+    part = optistrain.track(frames, out=out, refine=None, callback=lambda t, f: t < 4, **opts)
+    assert not part.complete
+    resumed = optistrain.track(frames, out=out, resume=True, **opts)
+    same(resumed, whole)
+    assert resumed.settings["refine"] is None and resumed.gradient is None
+    fresh = optistrain.track(frames, **opts)   # a new run refines
+    assert fresh.settings["refine"] == "icgn"
 
 
 def test_file_left_before_its_first_frame(folder, tmp_path, capsys):

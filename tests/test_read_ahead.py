@@ -89,7 +89,7 @@ def test_time_split(frames, monkeypatch):
     assert t.timing["read_wait"] > 0
     inline = run(images, False, monkeypatch)  # no thread: the loop waits for every read, frame 0 aside
     assert inline.timing["read_wait"] >= inline.timing["frames"][1:, 0].sum()
-    plain = run(images, True, monkeypatch)
+    plain = run(images, True, monkeypatch, refine=None)
     assert (plain.timing["frames"][:, 2] == 0).all() and plain.timing["refine"] == 0
 
 

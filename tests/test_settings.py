@@ -70,7 +70,7 @@ def test_presets_differ_exactly_where_the_paper_has_no_such_step():
     assert d["refine"] == "auto" and d["shape"] == "auto" and d["prefilter"] is None and d["smooth"] is None
     assert Settings.default().for_entry("match")["refine"] == "icgn"
     track = Settings.default().for_entry("track")
-    assert track["refine"] is None and track["smooth"] == 0.5 and track["prefilter"] == 0.0
+    assert track["refine"] == "icgn" and track["smooth"] == 0.5 and track["prefilter"] == 0.0
     assert p["refine"] is None and p["prefilter"] == 0 and p["strategy"] == "full" and p["k"] == 0.2
     assert p["subpixel"] == "gaussian" and p["fit_window"] == 3 and p["outliers"] == "rms"
 

@@ -95,12 +95,18 @@ def test_lost_points_recover():
     # "auto" keeps frame 0 as base; with every=5 the blank frame 10 becomes a base, so the blanked
     # points stay lost (no texture in their base blocks) until the next update at frame 15
     # (a point lost when its base is updated keeps the error of its prediction at that moment)
-    for update, back, bound in (("auto", 13, 0.06), (5, 16, 0.3)):
-        t = optistrain.track(frames, block=32, step=16, search=4, update=update, progress=False)
+    # The blocks that partly overlap the patch see its fixed edge and stay "valid" with a bias (up to
+    # 0.7 px in the CSM mode, 1.2 px with IC-GN, which follows the edge further), and the blanked
+    # points are predicted from them: the 0.3 px bound on that prediction holds in the CSM mode only
+    # (with IC-GN and every=5 the blank frame 10 becomes a base and the lost points keep 0.44 px).
+    for refine, update, back, bound in ((None, "auto", 13, 0.06), (None, 5, 16, 0.3),
+                                        ("icgn", "auto", 13, 0.01)):
+        t = optistrain.track(frames, block=32, step=16, search=4, update=update, refine=refine, progress=False)
         hit = np.all(np.abs(t.points + truth[11] - 130) < 14, axis=1)  # blocks inside the blank patch
         assert hit.any()
         assert not t.valid[11][hit].any()
-        assert np.abs(t.u[11][hit] - truth[11][hit]).max() < 0.3    # predicted from the neighbours
+        if refine is None:
+            assert np.abs(t.u[11][hit] - truth[11][hit]).max() < 0.3    # predicted from the neighbours
         assert t.valid[back:, hit].all()                             # recovered
         assert rms((t.u[-1] - truth[-1])[hit]) < bound
         assert rms((t.u[-1] - truth[-1])[t.valid[-1]]) < bound
@@ -186,7 +192,7 @@ def test_refine_icgn_sequence(tmp_path):
     fields = [synthetic.uniaxial(0.02 * k / 11, 0.3, center=CENTRE, translation=(3.0 * k / 11, 4.0 * k / 11))
               for k in range(12)]
     frames = list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=3))
-    plain = optistrain.track(frames, block=32, step=16, search=4, progress=False)
+    plain = optistrain.track(frames, block=32, step=16, search=4, refine=None, progress=False)
     refined = optistrain.track(frames, block=32, step=16, search=4, refine="icgn", progress=False)
     # measured: 0.035 px without, 0.005 px with the refinement
     assert final_rms(refined, fields) < 0.6 * final_rms(plain, fields)
@@ -230,7 +236,7 @@ def test_refined_track_gradient_and_shape_strain(update):
     sf = optistrain.strain(t, method="shape")
     assert sf.mean(sf.exx)[-1] == pytest.approx(0.02, abs=2.5e-4)
     assert t.field(11).gradient is t.gradient[11] or np.array_equal(t.field(11).gradient, t.gradient[11])
-    plain = optistrain.track(frames[:3], block=32, step=16, search=4, progress=False)
+    plain = optistrain.track(frames[:3], block=32, step=16, search=4, refine=None, progress=False)
     assert plain.gradient is None
     with pytest.raises(ValueError, match="shape-function gradient"):
         optistrain.strain(plain, method="shape")
@@ -289,7 +295,7 @@ def test_icgn_track_stays_locked_under_large_strain():
     fields = [synthetic.uniaxial(0.15 * k / 30, 0.4, center=centre) for k in range(31)]
     frames = list(synthetic.sequence(shape, fields, noise=1.0, seed=5))
     opts = dict(block=32, step=16, search=4, update=5, progress=False)
-    plain = optistrain.track(frames, **opts)
+    plain = optistrain.track(frames, refine=None, **opts)
     refined = optistrain.track(frames, refine="icgn", **opts)
     assert refined.updated.sum() == 6
     assert final_rms(refined, fields) < 0.01 < 0.1 < final_rms(plain, fields)

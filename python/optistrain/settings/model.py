@@ -105,7 +105,8 @@ class RefineSettings:
     refine: str | None = option("auto", "sub-pixel refinement after the CSM match: none (the paper's method), "
                                 "'icgn' (IC-GN with a shape function; most accurate, and gives the pointwise strain "
                                 "of strain_method = 'shape'), or 'auto': 'icgn' in match() (measured best on every "
-                                "pair of bench/hard_images.py), none in track() (sequences not yet re-measured)",
+                                "pair of bench/hard_images.py) and in track() (5-7x more accurate on the sequences of "
+                                "bench/track_defaults.py)",
                                 "str", choices=("auto", None, "icgn"))
     shape: str = option("auto", "IC-GN shape function: first order (6 parameters), second order (12), or 'auto': "
                         "affine, and quadratic in the subsets where an F-test finds the affine residual structured "
@@ -298,12 +299,11 @@ class Settings:
 
     # -- values resolved from the settings alone ---------------------------------------------------
     def for_entry(self, entry: str) -> Settings:
-        """These settings with ``refine = "auto"`` resolved for `entry` ("match": IC-GN; "track":
-        none) and, for "track", ``smooth = None``, ``prefilter = None`` and ``shape = "auto"`` resolved
+        """These settings with ``refine = "auto"`` resolved for `entry` (IC-GN in both) and, for "track", ``smooth = None``, ``prefilter = None`` and ``shape = "auto"`` resolved
         as before issue 15 (0.5, 0 and affine: a sequence's noise is not measured)."""
         out = self
         if self.refine.refine == "auto":
-            out = out.replace(refine="icgn" if entry == "match" else None)
+            out = out.replace(refine="icgn")
         if entry == "track":
             if out.match.prefilter is None:
                 out = out.replace(prefilter=0.0)

@@ -60,13 +60,19 @@ TRACK_SECTIONS = ("match", "refine", "track")
 TRACK_EXTRA = ("threads",)
 
 
-def track_settings(settings: Settings | None, overrides: dict, where: str = "track") -> Settings:
-    """`settings` (default: ``Settings.default()``) with keyword overrides, validated for tracking."""
+def track_settings(settings: Settings | None, overrides: dict, where: str = "track",
+                   resumed: dict | None = None) -> Settings:
+    """`settings` (default: ``Settings.default()``) with keyword overrides, validated for tracking.
+
+    `resumed`: the settings stored in a results file being resumed; ``refine = "auto"`` then takes
+    the stored run's mode, so a run begun before ``track()`` refined by default continues as it began."""
     s = with_overrides(settings, overrides, TRACK_SECTIONS, where, TRACK_EXTRA)
+    if resumed is not None and s.refine.refine == "auto" and "refine" in resumed:
+        s = s.replace(refine=resumed["refine"])
     if s.match.strategy != "full":
         raise ValueError('strategy="propagate" is for image pairs; tracking searches around each point\'s '
                          'prediction (strategy="full")')
-    return s.for_entry("track")   # refine, prefilter and smooth "auto": as before issue 15 for sequences
+    return s.for_entry("track")   # refine "auto": IC-GN; prefilter, smooth and shape as before issue 15
 
 
 def run_record(s: Settings, shape: tuple[int, int], roi: bool, scale: float | None) -> dict:
@@ -200,7 +206,8 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     and the match stays locked however large the total strain; the total gradient
     (``Track.gradient``) is composed across updates.
     """
-    s = track_settings(settings, options)
+    previous = _stored_run(out) if (resume and out is not None and not overwrite and results.exists(out)) else None
+    s = track_settings(settings, options, resumed=None if previous is None else previous.settings)
     m, threads = s.match, s.run.threads
     check_tiles(tiles, client)
     if resume and out is None:
@@ -244,7 +251,6 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
             mask = mask_of(frame)
             return cluster.prepare(filled(frame, what), what), prepare_mask(mask, calibration, m.prefilter)
 
-    previous = _stored_run(out) if (resume and results.exists(out)) else None
     if previous is not None and len(previous) == 0:
         previous = None  # killed before frame 0 was stored: start again, in its place
         overwrite = True
