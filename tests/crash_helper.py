@@ -20,7 +20,7 @@ import cv2
 
 import optistrain
 
-OPTIONS = dict(block=16, step=4, search=3, update=3)
+OPTIONS = dict(block=16, step=4, search=3, update=3, refine=None)   # the CSM layout: the size limits below are set for it
 
 
 def main() -> int:

@@ -25,7 +25,7 @@ from optistrain.app.run_config import stored_config
 from optistrain.io.hdf5 import ResultsWriteError
 
 HELPER = Path(__file__).with_name("crash_helper.py")
-OPTIONS = dict(block=16, step=4, search=3, update=3)   # the helper's
+OPTIONS = dict(block=16, step=4, search=3, update=3, refine=None)   # the helper's (the CSM layout: the size limits are set for it)
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 
 
@@ -211,7 +211,8 @@ def test_full_disk(sequence, long_sequence, small_disk, capsys):
     subprocess.run(["mount", "-o", "remount,size=3m", str(small_disk)], check=True)
     (small_disk / "filler").write_bytes(b"\0" * 1_700_000)
     out = small_disk / "derived.h5"
-    assert main(["run", "--images", str(folder), "--block", "16", "--step", "8", "--out", str(out), "--quiet"]) == 2
+    assert main(["run", "--images", str(folder), "--block", "16", "--step", "8", "--refine", "none", "--out", str(out),
+                 "--quiet"]) == 2   # the CSM layout: the filler is sized for it
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "strain and gauge results" in err and "frames are all stored" in err, err
     stored = optistrain.load(out)

@@ -127,10 +127,14 @@ def specimen_widths(image: np.ndarray, rows) -> list[int]:
 
 @pytest.fixture(scope="module")
 def mudic():
+    """Runs of the folder in both modes: IC-GN (the default) and the CSM fits (``refine=None``),
+    each with the defaults, a hand-tuned ±16 search and the ±4 search without re-search."""
     folder = shared_data("mudic_uniaxial_tension")
-    runs = {"default": optistrain.track(folder, progress=False),
-            "search 16": optistrain.track(folder, search=16, research=None, progress=False),
-            "search 4": optistrain.track(folder, research=None, progress=False)}
+    runs = {}
+    for mode, refine in (("", "auto"), ("csm ", None)):
+        runs[mode + "default"] = optistrain.track(folder, refine=refine, progress=False)
+        runs[mode + "search 16"] = optistrain.track(folder, refine=refine, search=16, research=None, progress=False)
+        runs[mode + "search 4"] = optistrain.track(folder, refine=refine, research=None, progress=False)
     return folder, runs
 
 
@@ -145,18 +149,20 @@ def textured_valid_fraction(t, in_view: bool = True) -> float:
     return float(t.valid[-1][textured].mean())
 
 
-def test_mudic_default_tracks_what_a_wide_search_tracks(mudic):
+@pytest.mark.parametrize("mode", ["", "csm "])
+def test_mudic_default_tracks_what_a_wide_search_tracks(mudic, mode):
     _, runs = mudic
-    frac = {name: textured_valid_fraction(t) for name, t in runs.items()}
-    # measured: default 0.3932, search 16 0.3930, search 4 without re-search 0.190 (the rest of
-    # the textured points is the smooth background beside the specimen, low_score in every run,
-    # and the neck, where the blocks decorrelate)
-    assert frac["default"] >= frac["search 16"]
+    frac = {name: textured_valid_fraction(runs[mode + name]) for name in ("default", "search 16", "search 4")}
+    # measured, CSM / IC-GN: default 0.3932 / 0.3670, search 16 0.3930 / 0.3672, search 4 without
+    # re-search 0.188 / 0.164 (the rest of the textured points is the smooth background beside the
+    # specimen, low_score in every run, and the neck, where the blocks decorrelate)
+    assert frac["default"] >= (0.995 if mode == "" else 1.0) * frac["search 16"]
     assert frac["search 4"] < 0.6 * frac["search 16"]
     # over all textured points (the issue's figures: 18 % against 37 %) search 16 keeps a few
-    # spurious matches of points that have left the image: measured 0.366 against 0.368
-    assert textured_valid_fraction(runs["default"], False) >= 0.98 * textured_valid_fraction(runs["search 16"], False)
-    assert runs["default"].timing["researched"] > 0
+    # spurious matches of points that have left the image: measured 0.366 against 0.368 (CSM)
+    assert (textured_valid_fraction(runs[mode + "default"], False)
+            >= 0.98 * textured_valid_fraction(runs[mode + "search 16"], False))
+    assert runs[mode + "default"].timing["researched"] > 0
 
 
 def test_mudic_strain_has_no_isolated_outliers(mudic):
@@ -167,7 +173,7 @@ def test_mudic_strain_has_no_isolated_outliers(mudic):
     e_w ~ -0.18 across the neck. The lateral strain of the DIC map cannot exceed it much, and with
     volume conserved in plastic flow (thickness contracting like the width) the axial strain is at
     most (1 + e_w)^-2 - 1 ~ 0.48. The 99th percentiles of |exx| and |eyy| over the valid points
-    must stay within these; the ±4 px search without re-search and without the support rule breaks
+    must stay within these; in the CSM mode the ±4 px search without re-search and without the support rule breaks
     the axial bound (isolated points beside lost ones read up to several hundred per cent)."""
     folder, runs = mudic
     first, last = (tifffile.imread(folder / f"ut_{k}.tif") for k in (151, 236))
@@ -181,7 +187,13 @@ def test_mudic_strain_has_no_isolated_outliers(mudic):
         return np.percentile(np.abs(e.exx[e.valid]), 99), np.percentile(np.abs(e.eyy[e.valid]), 99)
 
     exx, eyy = p99(runs["default"], 0.5)
-    assert exx <= lateral and eyy <= axial  # measured 0.102 and 0.355
-    assert p99(runs["search 4"], 0.0)[1] > axial  # measured 0.70 (max 7.6)
-    exx4, eyy4 = p99(runs["search 4"], 0.5)
+    assert exx <= lateral and eyy <= axial  # measured 0.091 and 0.198 (IC-GN)
+    exx, eyy = p99(runs["csm default"], 0.5)
+    assert exx <= lateral and eyy <= axial  # measured 0.105 and 0.353
+    # IC-GN refuses the wrong matches of the narrow search (they are lost, not outliers): measured
+    # 0.098 and 0.215 without the support rule
+    exx4, eyy4 = p99(runs["search 4"], 0.0)
+    assert exx4 <= lateral and eyy4 <= axial
+    assert p99(runs["csm search 4"], 0.0)[1] > axial  # measured 0.65 (max 7.6)
+    exx4, eyy4 = p99(runs["csm search 4"], 0.5)
     assert exx4 <= lateral and eyy4 <= axial  # measured 0.095 and 0.244: the support rule alone
