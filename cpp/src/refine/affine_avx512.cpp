@@ -33,13 +33,7 @@ bool have_avx512() {
 OPTISTRAIN_AVX512 double prepare_affine_avx512(const float* r, std::ptrdiff_t stride, int N, double dx0, double dy0,
                                                 double* ft, double* gx, double* gy, double m[30]) {
   const __m512d lane = _mm512_set_pd(7, 6, 5, 4, 3, 2, 1, 0);
-  __m512d acc = _mm512_setzero_pd();
-  for (int i = 0; i < N; ++i)
-    for (int j = 0; j < N; j += 8) {
-      const __mmask8 k = N - j >= 8 ? __mmask8(0xFF) : __mmask8((1u << (N - j)) - 1);
-      acc = _mm512_add_pd(acc, _mm512_cvtps_pd(_mm256_maskz_loadu_ps(k, r + i * stride + j)));
-    }
-  const __m512d fm = _mm512_set1_pd(_mm512_reduce_add_pd(acc) / (static_cast<double>(N) * N));
+  const __m512d fm = _mm512_set1_pd(subset_mean(r, stride, N));
   const __m512d eight = _mm512_set1_pd(8.0), twelfth = _mm512_set1_pd(1.0 / 12.0);
   __m512d M[31];  // the moments m[0..29], then sum ft^2
   for (auto& v : M) v = _mm512_setzero_pd();
@@ -112,16 +106,9 @@ OPTISTRAIN_AVX512 void sample_affine_avx512(const AffinePass& p, double sums[9])
       const __mmask8 klo = static_cast<__mmask8>(lanes), khi = static_cast<__mmask8>(lanes >> 8);
       const __m512d jl = _mm512_add_pd(_mm512_set1_pd(j0), lane);
       const __m512d dxl = _mm512_add_pd(dx0, jl), dxh = _mm512_add_pd(dx0, _mm512_add_pd(jl, _mm512_set1_pd(8)));
-      __m256i ixl, ixh, iyl, iyh;
-      __m256 txl, txh, tyl, tyh;
-      split(_mm512_fmadd_pd(a1, dxl, xr), ixl, txl);
-      split(_mm512_fmadd_pd(a1, dxh, xr), ixh, txh);
-      split(_mm512_fmadd_pd(b1, dxl, yr), iyl, tyl);
-      split(_mm512_fmadd_pd(b1, dxh, yr), iyh, tyh);
-      const __m512 g = sample16(p.c, p.cw, p.ox, p.oy, lanes, _mm512_inserti64x4(_mm512_castsi256_si512(ixl), ixh, 1),
-                                _mm512_inserti64x4(_mm512_castsi256_si512(iyl), iyh, 1),
-                                _mm512_insertf32x8(_mm512_castps256_ps512(txl), txh, 1),
-                                _mm512_insertf32x8(_mm512_castps256_ps512(tyl), tyh, 1));
+      const __m512 g = sample16_at(p.c, p.cw, p.ox, p.oy, lanes, _mm512_fmadd_pd(a1, dxl, xr),
+                                   _mm512_fmadd_pd(a1, dxh, xr), _mm512_fmadd_pd(b1, dxl, yr),
+                                   _mm512_fmadd_pd(b1, dxh, yr));
       const __m512d gl = _mm512_cvtps_pd(_mm512_castps512_ps256(g)), gh = _mm512_cvtps_pd(_mm512_extractf32x8_ps(g, 1));
       const double *ft = p.ft + k0 + j0, *gx = p.gx + k0 + j0, *gy = p.gy + k0 + j0;
       for (int half = 0; half < 2; ++half) {

@@ -126,9 +126,33 @@ OPTISTRAIN_AVX512 inline void split(__m512d x, __m256i& i, __m256& t) {
   t = _mm512_cvtpd_ps(_mm512_sub_pd(x, _mm512_cvtepi32_pd(i)));
 }
 
+// sample16 at 16 positions given as two halves of 8 doubles each (x: xl then xh; y likewise).
+OPTISTRAIN_AVX512 inline __m512 sample16_at(const float* c, std::ptrdiff_t cw, int ox, int oy, __mmask16 lanes,
+                                            __m512d xl, __m512d xh, __m512d yl, __m512d yh) {
+  __m256i ixl, ixh, iyl, iyh;
+  __m256 txl, txh, tyl, tyh;
+  split(xl, ixl, txl), split(xh, ixh, txh), split(yl, iyl, tyl), split(yh, iyh, tyh);
+  return sample16(c, cw, ox, oy, lanes, _mm512_inserti64x4(_mm512_castsi256_si512(ixl), ixh, 1),
+                  _mm512_inserti64x4(_mm512_castsi256_si512(iyl), iyh, 1),
+                  _mm512_insertf32x8(_mm512_castps256_ps512(txl), txh, 1),
+                  _mm512_insertf32x8(_mm512_castps256_ps512(tyl), tyh, 1));
+}
+
 // 8 floats (lanes outside `k` zero) as doubles.
 OPTISTRAIN_AVX512 inline __m512d load8(const float* p, __mmask8 k) {
   return _mm512_cvtps_pd(_mm256_maskz_loadu_ps(k, p));
+}
+
+// Mean grey level of the N x N reference subset at r (row stride `stride` floats), summed in
+// double eight pixels at a time: the same order in the affine and the quadratic passes.
+OPTISTRAIN_AVX512 inline double subset_mean(const float* r, std::ptrdiff_t stride, int N) {
+  __m512d acc = _mm512_setzero_pd();
+  for (int i = 0; i < N; ++i)
+    for (int j = 0; j < N; j += 8) {
+      const __mmask8 k = N - j >= 8 ? __mmask8(0xFF) : __mmask8((1u << (N - j)) - 1);
+      acc = _mm512_add_pd(acc, _mm512_cvtps_pd(_mm256_maskz_loadu_ps(k, r + i * stride + j)));
+    }
+  return _mm512_reduce_add_pd(acc) / (static_cast<double>(N) * N);
 }
 
 }  // namespace

@@ -29,13 +29,7 @@ OPTISTRAIN_AVX512 double prepare_quadratic_avx512(const float* r, std::ptrdiff_t
                                                    double dy0, double* ft, double* gx, double* gy,
                                                    double m[kQuadMoments]) {
   const __m512d lane = _mm512_set_pd(7, 6, 5, 4, 3, 2, 1, 0);
-  __m512d acc = _mm512_setzero_pd();
-  for (int i = 0; i < N; ++i)
-    for (int j = 0; j < N; j += 8) {
-      const __mmask8 k = N - j >= 8 ? __mmask8(0xFF) : __mmask8((1u << (N - j)) - 1);
-      acc = _mm512_add_pd(acc, _mm512_cvtps_pd(_mm256_maskz_loadu_ps(k, r + i * stride + j)));
-    }
-  const __m512d fm = _mm512_set1_pd(_mm512_reduce_add_pd(acc) / (static_cast<double>(N) * N));
+  const __m512d fm = _mm512_set1_pd(subset_mean(r, stride, N));
   const __m512d eight = _mm512_set1_pd(8.0), twelfth = _mm512_set1_pd(1.0 / 12.0);
   __m512d M[kQuadMoments + 1];  // the moments, then sum ft^2
   for (auto& v : M) v = _mm512_setzero_pd();
@@ -135,13 +129,7 @@ OPTISTRAIN_AVX512 bool sample_quadratic_avx512(const QuadraticPass& p, double su
       // a curved subset is not bounded by its corners: every sample is checked, before any read
       if ((within(xl, yl, xlo, xhi, ylo, yhi) & klo) != klo || (within(xh, yh, xlo, xhi, ylo, yhi) & khi) != khi)
         return false;
-      __m256i ixl, ixh, iyl, iyh;
-      __m256 txl, txh, tyl, tyh;
-      split(xl, ixl, txl), split(xh, ixh, txh), split(yl, iyl, tyl), split(yh, iyh, tyh);
-      const __m512 g = sample16(p.c, p.cw, p.ox, p.oy, lanes, _mm512_inserti64x4(_mm512_castsi256_si512(ixl), ixh, 1),
-                                _mm512_inserti64x4(_mm512_castsi256_si512(iyl), iyh, 1),
-                                _mm512_insertf32x8(_mm512_castps256_ps512(txl), txh, 1),
-                                _mm512_insertf32x8(_mm512_castps256_ps512(tyl), tyh, 1));
+      const __m512 g = sample16_at(p.c, p.cw, p.ox, p.oy, lanes, xl, xh, yl, yh);
       const __m512d gl = _mm512_cvtps_pd(_mm512_castps512_ps256(g)), gh = _mm512_cvtps_pd(_mm512_extractf32x8_ps(g, 1));
       const double *ft = p.ft + k0 + j0, *gx = p.gx + k0 + j0, *gy = p.gy + k0 + j0;
       for (int half = 0; half < 2; ++half) {
