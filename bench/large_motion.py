@@ -79,19 +79,26 @@ def one_run(options: dict, threads: int | None) -> dict:
 ZIGZAG = [(0, 0), (15, -10), (30, -20), (45, -10), (30, 0), (15, 10), (0, 20)]
 
 
-def zigzag_rows(threads: int | None) -> list[str]:
+def zigzag_run(options: dict, threads: int | None) -> tuple[float, float, int]:
+    """Track the zigzag once: the valid fraction over frames 1.. of the points whose block stays in
+    the image, the largest per-frame RMS error over those points (px), and the points re-searched."""
     shape, block = (256, 256), 32
     fields = [synthetic.Translation(x, y) for x, y in ZIGZAG]
     frames = list(synthetic.sequence(shape, fields, noise=1.0, seed=4))
+    t = optistrain.track(frames, block=block, step=16, progress=False, threads=threads, **options)
+    truth = np.stack([synthetic.truth(f, t.points) for f in fields])
+    half = (block - 1) / 2
+    pos = t.points[None] + truth
+    inside = np.all((pos >= half) & (pos <= np.array([shape[1], shape[0]]) - 1 - half), axis=(0, 2))
+    err = [float(np.sqrt(np.mean(np.sum((t.u[k] - truth[k])[inside] ** 2, axis=1)))) for k in range(1, len(t))]
+    return float(t.valid[1:, inside].mean()), max(err), int(t.timing["researched"])
+
+
+def zigzag_rows(threads: int | None) -> list[str]:
     lines = []
     for name, options in ROWS:
-        t = optistrain.track(frames, block=block, step=16, progress=False, threads=threads, **options)
-        truth = np.stack([synthetic.truth(f, t.points) for f in fields])
-        half = (block - 1) / 2
-        pos = t.points[None] + truth
-        inside = np.all((pos >= half) & (pos <= np.array([shape[1], shape[0]]) - 1 - half), axis=(0, 2))
-        err = [float(np.sqrt(np.mean(np.sum((t.u[k] - truth[k])[inside] ** 2, axis=1)))) for k in range(1, len(t))]
-        lines.append(f"| {name} | {t.valid[1:, inside].mean():.3f} | {max(err):.4f} | {t.timing['researched']} |")
+        valid, worst, researched = zigzag_run(options, threads)
+        lines.append(f"| {name} | {valid:.3f} | {worst:.4f} | {researched} |")
     return lines
 
 

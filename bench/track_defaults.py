@@ -59,19 +59,6 @@ def drift_row(fields, options: dict, threads: int) -> tuple[float, float, int, i
     return per_frame[-1], max(per_frame), int(t.valid[-1].sum()), t.valid.shape[1], cpu
 
 
-def zigzag_row(options: dict, threads: int) -> tuple[float, float]:
-    shape, block = (256, 256), 32
-    fields = [synthetic.Translation(x, y) for x, y in large_motion.ZIGZAG]
-    frames = list(synthetic.sequence(shape, fields, noise=1.0, seed=4))
-    t = optistrain.track(frames, block=block, step=16, progress=False, threads=threads, **options)
-    truth = np.stack([synthetic.truth(f, t.points) for f in fields])
-    half = (block - 1) / 2
-    pos = t.points[None] + truth
-    inside = np.all((pos >= half) & (pos <= np.array([shape[1], shape[0]]) - 1 - half), axis=(0, 2))
-    err = [float(np.sqrt(np.mean(np.sum((t.u[k] - truth[k])[inside] ** 2, axis=1)))) for k in range(1, len(t))]
-    return float(t.valid[1:, inside].mean()), max(err)
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--threads", type=int, default=1)
@@ -92,7 +79,7 @@ def main() -> int:
     for label, options in CONFIGS:
         tens = drift_row(bench_track.tensile(n_tensile), options, args.threads)
         trans = drift_row(bench_track.translation(n_translation), options, args.threads)
-        zz = zigzag_row(options, args.threads)
+        zz = large_motion.zigzag_run(options, args.threads)
         if have_mudic:
             m = large_motion.one_run(options, args.threads)
             mudic = (f"{m['valid']:.3f}, {m['in_view']:.3f} | {m['exx']:.3f}, {m['eyy']:.3f} | "
