@@ -14,7 +14,7 @@
    time split into reading, matching and writing, and the resident memory (VmRSS) sampled after
    every frame: its growth over the run shows whether memory stays flat with sequence length.
 3. Pipeline (``--sections pipeline``): a 24 Mpx (6000 x 4000) 8-bit TIFF stack tracked with the
-   default settings (the default block for that size), CSM and ``refine="icgn"`` (with
+   default settings (the default block for that size), CSM and ``refine="icgn"`` (each with
    ``icgn_start`` "search" and the default "prediction"), with the frame
    read-ahead on and off (``sequence.READ_AHEAD``; results compared bit for bit): frames/s, CPU
    time per frame and the median per-frame split of ``Track.timing["frames"]`` (read, match,
@@ -151,7 +151,7 @@ def pipeline(folder: Path, frames: int, repeats: int) -> list[str]:
              f"`{uptime()}`.", "",
              "| refine | read-ahead | points | s/frame (wall) | frames/s | CPU s/frame | read | wait | match | refine | "
              "post | write |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for refine, extra in ((None, {}), ("icgn", {"icgn_start": "search"}), ("icgn", {})):
+    for refine, extra in ((None, {"icgn_start": "search"}), (None, {}), ("icgn", {"icgn_start": "search"}), ("icgn", {})):
         runs, first = {True: [], False: []}, None
         label = refine or "none (CSM)"
         if extra:

@@ -131,8 +131,10 @@ def test_track_on_cluster_is_bitwise_local(client, frames, folder, case):
     if bound is not None:
         assert final_error(remote) < bound
     assert remote.timing["cluster_tiles"] >= len(frames)
-    if case == "icgn_roi":  # IC-GN from the prediction ran in the tiles, with the local result
+    if case in ("icgn_roi", "folder"):  # IC-GN / the CSM from the prediction ran in the tiles, as locally
         assert remote.timing["started"] == local.timing["started"] > 0
+    if case == "paper_in_memory":  # the paper's method searches every frame
+        assert remote.timing["started"] == local.timing["started"] == 0
 
 
 def test_track_frame_error_from_a_worker(client, frames, tmp_path):

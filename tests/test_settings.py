@@ -66,7 +66,7 @@ def test_presets_differ_exactly_where_the_paper_has_no_such_step():
     d, p = Settings.default().to_dict(), Settings.paper().to_dict()
     differ = {k for k in d if d[k] != p[k]}
     assert differ == {"normalize", "min_score", "min_std", "shift_iterations", "outlier_floor", "update", "predict",
-                      "research", "strain_support", "refine", "refine_retry", "shape", "prefilter", "smooth"}
+                      "icgn_start", "research", "strain_support", "refine", "refine_retry", "shape", "prefilter", "smooth"}
     assert d["refine"] == "auto" and d["shape"] == "auto" and d["prefilter"] is None and d["smooth"] is None
     assert Settings.default().for_entry("match")["refine"] == "icgn"
     track = Settings.default().for_entry("track")

@@ -22,7 +22,8 @@ py::tuple allocate_results(std::size_t n, match::PointResults* out) {
 }
 
 py::tuple match_points(const carray<float>& ref, const carray<float>& cur, const carray<double>& centres,
-                       const py::object& search_centres, const py::object& active, const match::Settings& s) {
+                       const py::object& search_centres, const py::object& active, const match::Settings& s,
+                       const py::object& starts) {
   const ImageView r = view_of(ref, "ref"), c = view_of(cur, "cur");
   require(centres.ndim() == 2 && centres.shape(1) == 2, "centres must be a (n, 2) float64 array");
   const std::size_t n = static_cast<std::size_t>(centres.shape(0));
@@ -39,12 +40,23 @@ py::tuple match_points(const carray<float>& ref, const carray<float>& cur, const
   match::validate(s);
   const auto mask = optional_mask(active, n, "active");
   const std::uint8_t* act = data_or_null(mask);
+  // Sub-pixel starts (NaN rows: the search); with them the result gains the `started` flags.
+  const double* st = nullptr;
+  if (!starts.is_none()) {
+    require(carray<double>::check_(starts), "starts must be None or a C-contiguous (n, 2) float64 array");
+    const auto st_arr = py::reinterpret_borrow<carray<double>>(starts);
+    require(st_arr.ndim() == 2 && static_cast<std::size_t>(st_arr.shape(0)) == n && st_arr.shape(1) == 2,
+            "starts must be a (n, 2) float64 array (NaN rows: search)");
+    st = st_arr.data();
+  }
   match::PointResults out;
   py::tuple result = allocate_results(n, &out);
+  carray<std::uint8_t> started(st ? static_cast<py::ssize_t>(n) : py::ssize_t(0));
   {
     py::gil_scoped_release release;
-    match::match_points(r, c, centres.data(), sc, act, n, s, out);
+    match::match_points(r, c, centres.data(), sc, act, n, s, out, st, st ? started.mutable_data() : nullptr);
   }
+  if (st) return py::make_tuple(result[0], result[1], result[2], started);
   return result;
 }
 
@@ -138,7 +150,10 @@ void register_match(py::module_& m) {
 
   m.def("match_points", &match_points, py::arg("ref").noconvert(), py::arg("cur").noconvert(),
         py::arg("centres").noconvert(), py::arg("search_centres"), py::arg("active"), py::arg("settings"),
-        "Match blocks at (n, 2) centres; returns (u (n, 2), score (n,), status (n,)).");
+        py::arg("starts") = py::none(),
+        "Match blocks at (n, 2) centres; returns (u (n, 2), score (n,), status (n,)). starts: (n, 2) float64 "
+        "sub-pixel starts (NaN rows: the search) matched without the integer search where the start holds "
+        "(PointMatcher::match_started); with them the result is (u, score, status, started (n,) uint8).");
   m.def("match_grid", &match_grid, py::arg("ref").noconvert(), py::arg("cur").noconvert(), py::arg("x0"),
         py::arg("y0"), py::arg("step"), py::arg("rows"), py::arg("cols"), py::arg("active"), py::arg("settings"),
         py::arg("grey_levels") = py::none(),

@@ -473,9 +473,9 @@ def match_grid(ref: numpy.typing.NDArray[numpy.float32], cur: numpy.typing.NDArr
     """
     Full search on a rows x cols block grid (top-left of block (i, j) at x0 + j step, y0 + i step), sharing correlations between overlapping blocks; returns (u, score, status). grey_levels: (c0, c1, scale) the correlation sums are taken relative to (default grid_grey_levels of this grid; give a whole grid's to a sub-grid of it to get the whole grid's results bit for bit).
     """
-def match_points(ref: numpy.typing.NDArray[numpy.float32], cur: numpy.typing.NDArray[numpy.float32], centres: numpy.typing.NDArray[numpy.float64], search_centres: typing.Any, active: typing.Any, settings: MatchSettings) -> tuple:
+def match_points(ref: numpy.typing.NDArray[numpy.float32], cur: numpy.typing.NDArray[numpy.float32], centres: numpy.typing.NDArray[numpy.float64], search_centres: typing.Any, active: typing.Any, settings: MatchSettings, starts: typing.Any = None) -> tuple:
     """
-    Match blocks at (n, 2) centres; returns (u (n, 2), score (n,), status (n,)).
+    Match blocks at (n, 2) centres; returns (u (n, 2), score (n,), status (n,)). starts: (n, 2) float64 sub-pixel starts (NaN rows: the search) matched without the integer search where the start holds (PointMatcher::match_started); with them the result is (u, score, status, started (n,) uint8).
     """
 def match_propagate(ref: numpy.typing.NDArray[numpy.float32], cur: numpy.typing.NDArray[numpy.float32], centres: numpy.typing.NDArray[numpy.float64], rows: typing.SupportsInt | typing.SupportsIndex, cols: typing.SupportsInt | typing.SupportsIndex, active: typing.Any, settings: MatchSettings, propagation: PropagationSettings) -> tuple:
     """

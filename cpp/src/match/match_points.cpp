@@ -230,9 +230,31 @@ bool PointMatcher::match_predicted(const ImageView& ref, const ImageView& cur, i
   return true;
 }
 
+bool PointMatcher::match_started(const ImageView& ref, const ImageView& cur, int x0, int y0, const double* start,
+                                 int cx, int cy, int half, double* u, double* score, std::uint8_t* status) {
+  double v[2], c;
+  std::uint8_t st;
+  if (!match_predicted(ref, cur, x0, y0, start, v, &c, &st)) return false;
+  // The window a search would have had (64-bit: any centre and half-width).
+  const Window w = Window::around(cx, cy, half);
+  const double px = std::round(v[0]), py = std::round(v[1]);
+  // Strictly inside: a search whose peak is on the window's edge reports search_edge.
+  if (!(px > w.dx_min && px < w.dx_max && py > w.dy_min && py < w.dy_max)) return false;
+  // The score a search would report: the CSM at the integer peak, a one-candidate window (the
+  // block is still set by match_predicted).
+  const Window at{static_cast<std::int64_t>(px), static_cast<std::int64_t>(px), static_cast<std::int64_t>(py),
+                  static_cast<std::int64_t>(py)};
+  const Settings& s = impl_->settings;
+  if (impl_->surface.search(cur, x0, y0, at, s.k, s.gain, s.offset) != Status::ok) return false;
+  const double peak = impl_->surface.values()[0];
+  if (!(peak > s.min_score)) return false;
+  u[0] = v[0], u[1] = v[1], *score = peak, *status = st;
+  return true;
+}
+
 void match_points(const ImageView& ref, const ImageView& cur, const double* centres,
                   const int* search_centres, const std::uint8_t* active, std::size_t n,
-                  const Settings& settings, PointResults out) {
+                  const Settings& settings, PointResults out, const double* starts, std::uint8_t* started) {
   // Validate the settings and every centre before any work, so a bad one is reported, not
   // half-processed (and nothing throws inside the parallel region).
   validate(settings);
@@ -250,10 +272,18 @@ void match_points(const ImageView& ref, const ImageView& cur, const double* cent
         out.u[2 * i] = out.u[2 * i + 1] = 0.0;
         out.score[i] = 0.0;
         out.status[i] = static_cast<std::uint8_t>(Status::outside);
+        if (started) started[i] = 0;
         continue;
       }
       const int cx = search_centres ? search_centres[2 * i] : 0;
       const int cy = search_centres ? search_centres[2 * i + 1] : 0;
+      if (started) started[i] = 0;
+      if (starts && std::isfinite(starts[2 * i]) && std::isfinite(starts[2 * i + 1]) &&
+          matcher.match_started(ref, cur, origin[2 * i], origin[2 * i + 1], starts + 2 * i, cx, cy, settings.search,
+                                out.u + 2 * i, out.score + i, out.status + i)) {
+        if (started) started[i] = 1;
+        continue;
+      }
       matcher.match(ref, cur, origin[2 * i], origin[2 * i + 1], cx, cy, settings.search, out.u + 2 * i,
                     out.score + i, out.status + i);
     }

@@ -145,10 +145,11 @@ class TrackSettings:
                                   "where a neighbour agrees); 'widen' only widens around each point's prediction; "
                                   "none: lost points stay lost (the paper's method)", "str",
                                   choices=("neighbours", "widen", None))
-    icgn_start: str = option("prediction", "with refine = 'icgn', where a point refined in the previous frame against "
-                             "the same base starts IC-GN: 'prediction' from its predicted sub-pixel displacement, "
-                             "without the CSM search (where IC-GN then fails it is searched as before); 'search' "
-                             "from the CSM search every frame", "str", choices=("prediction", "search"))
+    icgn_start: str = option("prediction", "where a point valid in the previous frame against the same base starts: "
+                             "'prediction' from its predicted sub-pixel displacement, without the integer CSM search "
+                             "(IC-GN from there with refine = 'icgn'; else image-shift steps from there, which needs "
+                             "shift_iterations > 0); where that fails it is searched as before; 'search': the CSM "
+                             "search every frame", "str", choices=("prediction", "search"))
     max_search: int = option(64, "largest search half-width of the re-search (bounded by the image); only points "
                              "valid in the previous frame are widened", "int", unit="px", minimum=1, maximum=65536)
     scale: float | None = option(None, "millimetres per pixel (a known uniform scale, when there is no calibration)",
@@ -283,8 +284,9 @@ class Settings:
           ``outlier_factor = 0.5``, no floor (``outlier_floor = 0``).
         - §5.2 Gaussian smoothing: ``smooth = 0.5`` grid units.
         - §6 base updated every N frames, search centred on the point's current position:
-          ``update = "every"``, ``every = 10``, ``predict = "previous"``; lost points are not
-          searched again (``research = None``).
+          ``update = "every"``, ``every = 10``, ``predict = "previous"``; every point searched
+          every frame (``icgn_start = "search"``); lost points are not searched again
+          (``research = None``).
         - §8 strain from differences of neighbouring blocks: ``strain_support = 0`` (any three
           non-collinear valid neighbours give a strain).
         """
@@ -292,7 +294,7 @@ class Settings:
                              prefilter=0.0, refine_retry=False, shape="affine", outliers="rms", outlier_factor=0.5,
                              outlier_floor=0.0, smooth=0.5,
                              strategy="full", subpixel="gaussian", fit_window=3, k=0.2, update="every", every=10,
-                             predict="previous", research=None, strain_support=0.0)
+                             predict="previous", icgn_start="search", research=None, strain_support=0.0)
 
     # -- values resolved from the settings alone ---------------------------------------------------
     def for_entry(self, entry: str) -> Settings:

@@ -53,6 +53,15 @@ class PointMatcher {
   bool match_predicted(const ImageView& ref, const ImageView& cur, int x0, int y0, const double* prediction,
                        double* u, double* score, std::uint8_t* status);
 
+  // Tracking from a sub-pixel start (the tracker's prediction): match_predicted() at `start`, kept
+  // only where the result's nearest integer lies strictly inside the search window (cx, cy) +- half
+  // (a search's peak on its edge is search_edge) and
+  // the CSM at its nearest integer displacement is above min_score; that CSM is the score, as
+  // after a search (whose peak is that integer for all but sub-pixel ties). Returns false, writing
+  // nothing, otherwise: then match() with the same window is the way.
+  bool match_started(const ImageView& ref, const ImageView& cur, int x0, int y0, const double* start, int cx, int cy,
+                     int half, double* u, double* score, std::uint8_t* status);
+
  private:
   struct Impl;
   Impl* impl_;
@@ -60,10 +69,14 @@ class PointMatcher {
 
 // Matches `n` points with centres `centres` (n x 2, x then y). `search_centres` (n x 2 ints,
 // may be null = all zero) centres each point's window. `active` (n bytes, may be null = all)
-// marks the points to measure; the others get status `outside`. Results do not depend on
-// the number of threads.
+// marks the points to measure; the others get status `outside`. `starts` (n x 2, may be null =
+// none): a sub-pixel start per point, NaN = none; a point with one is matched by
+// PointMatcher::match_started, and by the search where that fails. `started` (n bytes, may be
+// null): 1 where a point kept the result from its start. Results do not depend on the number of
+// threads.
 void match_points(const ImageView& ref, const ImageView& cur, const double* centres,
                   const int* search_centres, const std::uint8_t* active, std::size_t n,
-                  const Settings& settings, PointResults out);
+                  const Settings& settings, PointResults out, const double* starts = nullptr,
+                  std::uint8_t* started = nullptr);
 
 }  // namespace optistrain::match

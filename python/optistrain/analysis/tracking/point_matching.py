@@ -4,6 +4,10 @@ points can be split into tiles and measured anywhere (another thread, process or
 same result bit for bit. The tracker does everything that couples points (outliers, smoothing,
 filling lost points, base-image decisions) around it.
 
+Without IC-GN a point with a sub-pixel start (``PointRequest.start``) is matched by the core from it,
+without the integer search (image-shift steps from the start, kept where the CSM peaks there and the
+result stays inside the search window; else the search: ``PointMatcher::match_started``).
+
 With IC-GN a point may instead start from a sub-pixel prediction (``PointRequest.start``, what
 DICe and Ncorr do between frames): IC-GN runs directly from it, without the CSM search, and the
 point keeps the result where IC-GN converged (which bounds the move from the start by the refine
@@ -52,8 +56,9 @@ class PointRequest:
     roi : (H, W) bool ndarray or None
         Region of interest of the brightness map (None: the whole image).
     start : (n, 2) float64 or None
-        With IC-GN: the sub-pixel displacement (px) IC-GN starts from directly, without the CSM
-        search; NaN rows (or None: all) take the search.
+        The sub-pixel displacement (px) a point starts from, without the integer CSM search: with
+        IC-GN, IC-GN starts there directly; without, the core's image-shift steps do. NaN rows (or
+        None: all) take the search.
     """
 
     centres: np.ndarray
@@ -72,7 +77,7 @@ class PointResult:
     """Per-point results: displacement since the base (px), CSM score, status, and with IC-GN the
     gradient since the base and whether each point converged; `refine_seconds`: the wall time of
     the IC-GN part (0 without it; where it was measured, e.g. not a cluster's joined tiles);
-    `started`: how many points kept the IC-GN result from their ``start`` (no search)."""
+    `started`: how many points kept the result from their ``start`` (no search)."""
 
     d: np.ndarray
     score: np.ndarray
@@ -127,12 +132,19 @@ def measure_points(base_image: np.ndarray, image: np.ndarray, request: PointRequ
         searched = active.astype(np.uint8)
     else:
         searched = request.active
-    d, score, status = core.match_points(base_image, image, request.centres, request.search_centres, searched,
-                                         match_settings)
+    if refine_settings is None and request.start is not None:  # CSM from the starts (the core's match_started)
+        d, score, status, from_start = core.match_points(base_image, image, request.centres, request.search_centres,
+                                                         searched, match_settings,
+                                                         np.ascontiguousarray(request.start, dtype=np.float64))
+    else:
+        d, score, status = core.match_points(base_image, image, request.centres, request.search_centres, searched,
+                                             match_settings)
+        from_start = None
     if hit is not None:
         status[hit & (status != int(Status.outside))] = int(Status.outside)
     if refine_settings is None:
-        return PointResult(d, score, status)
+        kept = 0 if from_start is None else int(np.count_nonzero(from_start.astype(bool) & (status == int(Status.ok))))
+        return PointResult(d, score, status, started=kept)
     clock = time.perf_counter()
     gradient, _, _, _ = refine_icgn(base_image, image if spline is None else spline, request.centres, d, status,
                                     refine_settings, gradient=request.seed_gradient)

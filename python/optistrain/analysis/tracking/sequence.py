@@ -47,7 +47,7 @@ from ..matching import resolved_geometry, settings_record
 from ..refinement import refine_struct_for
 from .base_update import policy_for
 from .frame_buffers import FrameBuffers
-from .tracker import Tracker
+from .tracker import Tracker, uses_csm_start
 
 __all__ = ["TRACK_SECTIONS", "track", "track_settings"]
 
@@ -81,7 +81,7 @@ def run_record(s: Settings, shape: tuple[int, int], roi: bool, scale: float | No
                   median_eps=s.match.median_eps, research=t.research)
     if t.research is not None:  # a file stored before the option existed resumes with research = None
         record["max_search"] = t.max_search
-    if s.refine.refine == "icgn":
+    if s.refine.refine == "icgn" or uses_csm_start(s):
         record["icgn_start"] = t.icgn_start
     return record
 

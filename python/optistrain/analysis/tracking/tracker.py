@@ -49,6 +49,13 @@ class TrackerState:
     matched: bool = False                    # the previous frame was matched against this base
 
 
+def uses_csm_start(s) -> bool:
+    """Whether the CSM alone (no IC-GN) can match from a sub-pixel start: it takes image-shift
+    steps there, so not with ``shift_iterations = 0`` or ``subpixel = "none"`` (the paper's
+    method searches every frame)."""
+    return s.match.shift_iterations > 0 and s.match.subpixel != "none"
+
+
 def base_quality(previous, base_index: int) -> float | None:
     """Matching quality of the first stored frame matched against `base_index` (None: none yet)."""
     later = np.flatnonzero((previous.base == base_index) & (np.arange(len(previous)) > base_index))
@@ -187,12 +194,16 @@ class Tracker:
         return u, score, status, updated, gradient
 
     def icgn_start(self, d_pred: np.ndarray) -> np.ndarray | None:
-        """Sub-pixel IC-GN starts (``icgn_start = "prediction"``): the predicted displacement since
-        the base of the points refined (``ok``) in the previous frame against the same base, NaN
-        elsewhere; None (every point searched) without IC-GN, on a base's first frame, or with
-        ``icgn_start = "search"``. Stored results only, so a resumed run is identical."""
+        """Sub-pixel starts (``icgn_start = "prediction"``): the predicted displacement since the
+        base of the points valid (``ok``: refined with IC-GN) in the previous frame against the same
+        base, NaN elsewhere; None (every point searched) on a base's first frame, with
+        ``icgn_start = "search"``, or with the CSM alone and no image-shift steps (the paper's
+        method: the integer search and its fit every frame). Stored results only, so a resumed run
+        is identical."""
         st = self.state
-        if self.refine is None or self.s.track.icgn_start != "prediction" or not st.matched:
+        if self.s.track.icgn_start != "prediction" or not st.matched:
+            return None
+        if self.refine is None and not uses_csm_start(self.s):
             return None
         start = np.full_like(d_pred, np.nan)
         refined = st.status_prev == int(Status.ok)

@@ -1,0 +1,77 @@
+"""Tracking with the CSM alone from the tracker's sub-pixel prediction (icgn_start = "prediction",
+the default): points valid in the previous frame against the same base are matched by image-shift
+steps from the prediction, without the integer search (the core's PointMatcher::match_started);
+checked against ground truth and against searching every frame."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import optistrain
+from optistrain import Settings, synthetic
+
+from conftest import rms
+
+SHAPE = (256, 256)
+CENTRE = ((SHAPE[1] - 1) / 2, (SHAPE[0] - 1) / 2)
+OPTS = dict(block=32, step=16, search=4, progress=False)
+
+
+def final_rms(t, fields) -> float:
+    err = t.u[-1] - synthetic.truth(fields[-1], t.points)
+    return rms(err[t.valid[-1]])
+
+
+def test_csm_start_from_the_prediction():
+    """Every point of the frames after a base's first starts from the prediction; the result moves
+    from searching every frame by a fraction of the CSM's noise, the error against the truth does
+    not grow, and the result is the same for every thread count."""
+    fields = [synthetic.uniaxial(0.02 * k / 11, 0.3, center=CENTRE, translation=(3.0 * k / 11, 4.0 * k / 11))
+              for k in range(12)]
+    frames = list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=3))
+    opts = dict(update=4, **OPTS)
+    started = optistrain.track(frames, **opts)
+    searched = optistrain.track(frames, icgn_start="search", **opts)
+    assert started.settings["icgn_start"] == "prediction" and searched.settings["icgn_start"] == "search"
+    assert searched.timing["started"] == 0
+    # frames 2-4, 6-8, 10 and 11 start from the prediction (1, 5 and 9 are a base's first)
+    assert started.timing["started"] == 8 * len(started.points)
+    np.testing.assert_array_equal(started.valid, searched.valid)
+    assert np.abs(started.u - searched.u)[started.valid].max() < 0.045  # measured 0.032 px
+    # measured 0.0438 px (searched: 0.0433): rigid blocks under 2 % strain
+    assert final_rms(started, fields) < 0.05
+    two = optistrain.track(frames, threads=2, **opts)
+    np.testing.assert_array_equal(two.u, started.u)
+    np.testing.assert_array_equal(two.score, started.score)
+
+
+def test_csm_start_searches_where_the_prediction_misses():
+    """A jump of 2.6 px the prediction cannot know: the CSM at the prediction does not peak at its
+    centre, those points are searched as before and none is lost (no re-search)."""
+    xs = [0.3 * k for k in range(5)] + [1.2 + 0.3 + 2.6 + 0.3 * k for k in range(4)]
+    fields = [synthetic.Translation(x, 0.0) for x in xs]
+    frames = list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=3))
+    opts = dict(update="first", research=None, **OPTS)
+    started = optistrain.track(frames, **opts)
+    searched = optistrain.track(frames, icgn_start="search", **opts)
+    np.testing.assert_array_equal(started.valid, searched.valid)
+    assert started.valid[5].mean() > 0.9
+    truth = np.array([xs[5], 0.0])
+    np.testing.assert_array_equal(started.u[5], searched.u[5])  # frame 5: all searched
+    assert rms((started.u[5] - truth)[started.valid[5]]) < 0.018  # measured 0.0121 px
+    # frames 2-4, 7 and 8 start from the prediction; 5 (the jump) and 6 (the velocity it implies) miss
+    textured = int(started.valid[2].sum())
+    assert 0.9 * 5 * textured <= started.timing["started"] <= 5 * textured
+
+
+def test_paper_preset_always_searches():
+    """The paper's method searches every frame (icgn_start = "search"), and without image-shift steps
+    (shift_iterations = 0) there is no predicted path even when asked for: identical either way."""
+    fields = [synthetic.Translation(0.3 * k, 0.2 * k) for k in range(6)]
+    frames = list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=3))
+    paper = Settings.paper()
+    assert paper.track.icgn_start == "search"
+    a = optistrain.track(frames, paper, **OPTS)
+    b = optistrain.track(frames, paper, icgn_start="prediction", **OPTS)
+    assert a.timing["started"] == b.timing["started"] == 0
+    np.testing.assert_array_equal(a.u, b.u)
