@@ -235,20 +235,14 @@ bool PointMatcher::match_started(const ImageView& ref, const ImageView& cur, int
   double v[2], c;
   std::uint8_t st;
   if (!match_predicted(ref, cur, x0, y0, start, v, &c, &st)) return false;
-  // The window a search would have had (64-bit: any centre and half-width).
+  // Strictly inside the window a search would have had (64-bit: any centre and half-width): a
+  // search whose peak is on the window's edge reports search_edge.
   const Window w = Window::around(cx, cy, half);
   const double px = std::round(v[0]), py = std::round(v[1]);
-  // Strictly inside: a search whose peak is on the window's edge reports search_edge.
   if (!(px > w.dx_min && px < w.dx_max && py > w.dy_min && py < w.dy_max)) return false;
-  // The score a search would report: the CSM at the integer peak, a one-candidate window (the
-  // block is still set by match_predicted).
-  const Window at{static_cast<std::int64_t>(px), static_cast<std::int64_t>(px), static_cast<std::int64_t>(py),
-                  static_cast<std::int64_t>(py)};
-  const Settings& s = impl_->settings;
-  if (impl_->surface.search(cur, x0, y0, at, s.k, s.gain, s.offset) != Status::ok) return false;
-  const double peak = impl_->surface.values()[0];
-  if (!(peak > s.min_score)) return false;
-  u[0] = v[0], u[1] = v[1], *score = peak, *status = st;
+  // The score is match_predicted's (the CSM at the last resampled position), not a CSM at the
+  // integer peak: a one-candidate search for that would cost a third of this match.
+  u[0] = v[0], u[1] = v[1], *score = c, *status = st;
   return true;
 }
 

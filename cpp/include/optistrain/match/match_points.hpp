@@ -55,10 +55,9 @@ class PointMatcher {
 
   // Tracking from a sub-pixel start (the tracker's prediction): match_predicted() at `start`, kept
   // only where the result's nearest integer lies strictly inside the search window (cx, cy) +- half
-  // (a search's peak on its edge is search_edge) and
-  // the CSM at its nearest integer displacement is above min_score; that CSM is the score, as
-  // after a search (whose peak is that integer for all but sub-pixel ties). Returns false, writing
-  // nothing, otherwise: then match() with the same window is the way.
+  // (a search's peak on its edge is search_edge). Score: match_predicted's (the CSM at the last
+  // resampled position, at or a little above the integer peak's CSM a search reports). Returns
+  // false, writing nothing, otherwise: then match() with the same window is the way.
   bool match_started(const ImageView& ref, const ImageView& cur, int x0, int y0, const double* start, int cx, int cy,
                      int half, double* u, double* score, std::uint8_t* status);
 
