@@ -6,6 +6,7 @@ checked against ground truth and against searching every frame."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import optistrain
 from optistrain import Settings, synthetic
@@ -75,3 +76,17 @@ def test_paper_preset_always_searches():
     b = optistrain.track(frames, paper, icgn_start="prediction", **OPTS)
     assert a.timing["started"] == b.timing["started"] == 0
     np.testing.assert_array_equal(a.u, b.u)
+
+
+def test_starts_of_the_wrong_shape_or_type_are_refused():
+    from optistrain.native import core, match_struct
+
+    frames = list(synthetic.sequence(SHAPE, [synthetic.Translation(0.0, 0.0)] * 2, noise=1.0, seed=3))
+    ref, cur = (np.asarray(f, np.float32) for f in frames)
+    m = match_struct(Settings.default().match, block=32, search=4, min_std=1.0, threads=1)
+    centres = np.array([[127.5, 127.5], [95.5, 95.5]])
+    for bad in (np.zeros((2, 3)), np.zeros((3, 2)), np.zeros((2, 2), np.float32)):
+        with pytest.raises(ValueError, match="starts must be"):
+            core.match_points(ref, cur, centres, None, None, m, bad)
+    u, score, status, started = core.match_points(ref, cur, centres, None, None, m, np.full((2, 2), np.nan))
+    assert (started == 0).all() and (status == 0).all() and np.abs(u).max() < 0.05

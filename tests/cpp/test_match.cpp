@@ -282,6 +282,51 @@ TEST(MatchPoints, SearchCentresMoveTheWindow) {
   EXPECT_GT(edge, 0);
 }
 
+// Sub-pixel starts (PointMatcher::match_started): a start within a few tenths of a pixel of the
+// truth is kept without the integer search (started, ok, as accurate as the search with the same
+// image-shift steps); a start 2 px off, a NaN start, and any start without image-shift steps take
+// the search, with exactly the search's results.
+TEST(MatchPoints, StartsSkipTheSearchWhereTheyHold) {
+  const SyntheticPair& p = shifted_pair();
+  int rows, cols;
+  const std::vector<double> centres = interior_grid(&rows, &cols);
+  const std::size_t n = centres.size() / 2;
+  Settings s = base_settings();
+  s.shift_iterations = 2;
+  const Results searched = run_points(p, centres, s);
+  std::vector<double> starts;
+  for (std::size_t i = 0; i < n; ++i) {
+    const int kind = static_cast<int>(i % 3);  // 0: near the truth, 1: 2 px off, 2: NaN
+    starts.push_back(kind == 0 ? p.ux + 0.2 : kind == 1 ? p.ux + 2.0 : std::nan(""));
+    starts.push_back(kind == 0 ? p.uy - 0.3 : p.uy);
+  }
+  Results r(n);
+  std::vector<std::uint8_t> started(n, 255);
+  match_points(p.ref_view(), p.cur_view(), centres.data(), nullptr, nullptr, n, s, r.view(), starts.data(),
+               started.data());
+  for (std::size_t i = 0; i < n; ++i) {
+    if (i % 3 == 0) {
+      EXPECT_EQ(started[i], 1) << "point " << i;
+      EXPECT_EQ(r.status[i], std::uint8_t(Status::ok));
+      EXPECT_LT(std::abs(r.u[2 * i] - p.ux), 0.02);
+      EXPECT_LT(std::abs(r.u[2 * i + 1] - p.uy), 0.02);
+    } else {
+      EXPECT_EQ(started[i], 0) << "point " << i;
+      EXPECT_EQ(r.u[2 * i], searched.u[2 * i]);
+      EXPECT_EQ(r.u[2 * i + 1], searched.u[2 * i + 1]);
+      EXPECT_EQ(r.score[i], searched.score[i]);
+      EXPECT_EQ(r.status[i], searched.status[i]);
+    }
+  }
+  s.shift_iterations = 0;  // the paper's method: no predicted path
+  const Results plain = run_points(p, centres, s);
+  Results none(n);
+  match_points(p.ref_view(), p.cur_view(), centres.data(), nullptr, nullptr, n, s, none.view(), starts.data(),
+               started.data());
+  EXPECT_TRUE(none.bitwise_equal(plain));
+  EXPECT_EQ(std::count(started.begin(), started.end(), 1), 0);
+}
+
 // Points outside the `active` mask are reported `outside` with u = 0 and score 0; the active
 // ones are exactly what an unmasked run gives.
 TEST(MatchPoints, ActiveMask) {

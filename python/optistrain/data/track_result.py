@@ -72,8 +72,9 @@ class Track:
         split per frame, a (frames, 5) array with columns read, match, refine, post, write; and
         ``"researched"``: the number of points the re-search of lost points measured again (summed
         over its rounds and the frames of this process; 0 when nothing was lost); ``"started"``: the
-        number of points whose IC-GN started from the prediction kept its result without a search
-        (``icgn_start = "prediction"``; summed over the frames of this process).
+        number of points matched from the prediction (IC-GN, or the CSM's image-shift steps) that
+        kept that result without a search (``icgn_start = "prediction"``; summed over the frames of
+        this process).
     gradient : (T, n, 2, 2) float64 or None
         With ``refine="icgn"``: the total displacement gradient since frame 0,
         ``[[dux/dX, dux/dY], [duy/dX, duy/dY]]`` with respect to frame-0 positions (dimensionless),

@@ -82,7 +82,7 @@ class Tracker:
         self.active_u8 = None if active.all() else active.astype(np.uint8)
         self.state: TrackerState | None = None
         self.researched = 0  # points measured again by the re-search of lost points, all frames
-        self.started = 0     # points that kept IC-GN from their predicted start (no search), all frames
+        self.started = 0     # points that kept the match from their predicted start (no search), all frames
         # Wall seconds of the last frame: CSM matching (with the re-search), IC-GN, and the rest of
         # step() (outliers, smoothing, filling, fraction, gradients, base decision, a new base's
         # texture threshold). On a cluster "match" is the wait for the tiles, IC-GN included.
