@@ -326,27 +326,30 @@ def test_resume_a_file_written_before_a_setting_existed(tmp_path):
     np.testing.assert_array_equal(resumed.u, whole.u)
 
 
-def test_resume_an_icgn_file_written_before_icgn_start(tmp_path):
-    """A refine='icgn' file stored before `icgn_start` existed was computed with the search every frame:
-    it resumes with icgn_start='search' (identical to an uninterrupted run) and is refused by default."""
+@pytest.mark.parametrize("refine", ["icgn", None])
+def test_resume_a_file_written_before_icgn_start(tmp_path, refine):
+    """A file stored before `icgn_start` existed was computed with the search every frame: it resumes
+    with icgn_start='search' (identical to an uninterrupted run), also when the option is left out,
+    and is refused when 'prediction' is asked for."""
     import h5py
     import json
 
     fields = [synthetic.Translation(0.3 * k, 0.1 * k) for k in range(6)]
     frames = list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=3))
-    opts = dict(block=32, step=16, search=4, refine="icgn", icgn_start="search", progress=False)
-    whole = optistrain.track(frames, **opts)
+    opts = dict(block=32, step=16, search=4, refine=refine, progress=False)
+    whole = optistrain.track(frames, icgn_start="search", **opts)
     out = tmp_path / "old.h5"
-    optistrain.track(frames, out=out, callback=lambda t, f: t < 3, **opts)
+    optistrain.track(frames, out=out, callback=lambda t, f: t < 3, icgn_start="search", **opts)
     with h5py.File(out, "r+") as h5:
         settings = json.loads(h5.attrs["settings"])
         del settings["icgn_start"]
         h5.attrs["settings"] = json.dumps(settings, sort_keys=True)
     with pytest.raises(ValueError, match="icgn_start: stored 'search', now 'prediction'"):
-        optistrain.track(frames, out=out, resume=True, **{**opts, "icgn_start": "prediction"})
+        optistrain.track(frames, out=out, resume=True, icgn_start="prediction", **opts)
     resumed = optistrain.track(frames, out=out, resume=True, **opts)
     np.testing.assert_array_equal(resumed.u, whole.u)
-    np.testing.assert_array_equal(resumed.gradient, whole.gradient)
+    if refine is not None:
+        np.testing.assert_array_equal(resumed.gradient, whole.gradient)
 
 
 def test_a_callback_cannot_change_the_run():

@@ -15,7 +15,7 @@ from conftest import rms
 
 SHAPE = (256, 256)
 CENTRE = ((SHAPE[1] - 1) / 2, (SHAPE[0] - 1) / 2)
-OPTS = dict(block=32, step=16, search=4, progress=False)
+OPTS = dict(block=32, step=16, search=4, progress=False, refine=None)   # the CSM mode (track refines with IC-GN by default)
 
 
 def final_rms(t, fields) -> float:

@@ -490,13 +490,14 @@ def read_attr(path, name: str):
 # Settings added after the first release of the format, with the value that runs stored before them
 # were computed with: a stored run without the key is resumable when the key has this value now.
 _ADDED_SETTINGS = {"prefilter": 0.0, "strategy": "full"}
-# The same for settings stored only with refine = "icgn".
-_ADDED_ICGN_SETTINGS = {"icgn_start": "search"}
+# The same for settings stored only where they apply (icgn_start: with IC-GN, or in the CSM mode
+# with image-shift steps).
+_ADDED_WHERE_STORED = {"icgn_start": "search"}
 
 
 def check_resumable(previous, settings: dict, source: str, length: int | None) -> None:
     """Raise ValueError unless the stored run can be continued with these settings and frames."""
-    added = {**_ADDED_SETTINGS, **(_ADDED_ICGN_SETTINGS if previous.settings.get("refine") == "icgn" else {})}
+    added = {**_ADDED_SETTINGS, **{k: v for k, v in _ADDED_WHERE_STORED.items() if k in settings}}
     stored, wanted = _canonical({**added, **previous.settings}), _canonical(settings)
     wanted["threads_note"] = stored.get("threads_note")
     diff = sorted(k for k in set(stored) | set(wanted) if stored.get(k) != wanted.get(k))

@@ -64,11 +64,16 @@ def track_settings(settings: Settings | None, overrides: dict, where: str = "tra
                    resumed: dict | None = None) -> Settings:
     """`settings` (default: ``Settings.default()``) with keyword overrides, validated for tracking.
 
-    `resumed`: the settings stored in a results file being resumed; ``refine = "auto"`` then takes
-    the stored run's mode, so a run begun before ``track()`` refined by default continues as it began."""
+    `resumed`: the settings stored in a results file being resumed. A resumed run must continue as
+    it began, so ``refine = "auto"`` takes the stored run's mode (runs begun before ``track()``
+    refined by default) and ``icgn_start``, unless given as a keyword, the stored start (``"search"``
+    for runs stored before the option existed)."""
     s = with_overrides(settings, overrides, TRACK_SECTIONS, where, TRACK_EXTRA)
-    if resumed is not None and s.refine.refine == "auto" and "refine" in resumed:
-        s = s.replace(refine=resumed["refine"])
+    if resumed is not None:
+        if s.refine.refine == "auto" and "refine" in resumed:
+            s = s.replace(refine=resumed["refine"])
+        if "icgn_start" not in overrides:
+            s = s.replace(icgn_start=resumed.get("icgn_start", "search"))
     if s.match.strategy != "full":
         raise ValueError('strategy="propagate" is for image pairs; tracking searches around each point\'s '
                          'prediction (strategy="full")')

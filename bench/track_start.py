@@ -1,18 +1,22 @@
 #!/usr/bin/env python3
-"""How far ``icgn_start = "prediction"`` in the CSM mode of ``track()`` (refine none: image-shift
-steps from the predicted sub-pixel displacement, no integer search, for the points valid in the
-previous frame against the same base) moves the results from ``icgn_start = "search"`` (the
-integer search and Gaussian fit every frame), on sequences with exact ground truth.
+"""How far ``icgn_start = "prediction"`` moves ``track()``'s results from ``icgn_start = "search"``,
+on sequences with exact ground truth. With ``--refine icgn`` (the default) a point refined in the
+previous frame starts IC-GN from its predicted sub-pixel displacement, without the CSM search; with
+``--refine none`` (the CSM mode) a point valid in the previous frame takes its image-shift steps
+from the prediction, without the integer search. Both against the search every frame.
 
-The same sequences and columns as ``bench/icgn_start.py`` (which runs ``refine="icgn"``):
+Sequences (``optistrain.synthetic``, 256 x 256, noise 1 GL, block 32, step 16, search ±4): the
 drift sequences of ``bench/bench_track.py`` (tensile ramp to 2 % with a 20 px drift, translation
-0.3 px/frame; 256 x 256, noise 1 GL, block 32, step 16, search ±4) and the zigzag of
-``bench/large_motion.py``; RMS error against the truth (final / max over the frames), valid points,
-points started from the prediction, CPU s/frame, the largest |du| between the two settings over the
-points valid in both and the points valid in one run only. The prediction run is repeated with 2
+0.3 px/frame) and the zigzag of ``bench/large_motion.py`` (15 px per frame with turns). Columns per
+sequence and setting: RMS error against the truth over the valid points of the final frame and its
+maximum over the frames, valid points in the final frame, the points started from the prediction
+(``Track.timing["started"]``, all frames) and CPU seconds per frame; then, between the two
+settings, the largest |du| (px, any component, any frame) over the points valid in both, and the
+points valid in one run only (summed over the frames). The prediction run is repeated with 2
 threads: its displacements must be identical.
 
-Run ``python bench/csm_start.py [--quick]`` (quick: 20 / 30 frames); results go to stdout.
+Run ``python bench/track_start.py [--quick] [--refine icgn|none]`` (quick: 20 / 30 frames); results go
+to stdout.
 """
 
 from __future__ import annotations
@@ -33,10 +37,10 @@ import optistrain  # noqa: E402
 from optistrain import synthetic  # noqa: E402
 
 
-def run(fields, start: str, threads: int, seed: int, **options):
+def run(fields, start: str, threads: int, seed: int, refine, **options):
     frames = list(synthetic.sequence(bench_track.SHAPE, fields, noise=1.0, seed=seed))
     c0 = time.process_time()
-    t = optistrain.track(frames, block=32, step=16, refine=None, icgn_start=start, progress=False,
+    t = optistrain.track(frames, block=32, step=16, refine=refine, icgn_start=start, progress=False,
                          threads=threads, **options)
     cpu = (time.process_time() - c0) / len(frames)
     truth = np.stack([synthetic.truth(f, t.points) for f in fields])
@@ -47,7 +51,9 @@ def run(fields, start: str, threads: int, seed: int, **options):
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="20 / 30 frame drift sequences")
+    parser.add_argument("--refine", choices=("icgn", "none"), default="icgn", help="IC-GN or the CSM mode")
     args = parser.parse_args()
+    refine = None if args.refine == "none" else "icgn"
     n_tensile, n_translation = (20, 30) if args.quick else (200, 300)
     cases = [(f"tensile {n_tensile} fr.", bench_track.tensile(n_tensile), 3, {"search": 4}),
              (f"translation {n_translation} fr.", bench_track.translation(n_translation), 3, {"search": 4}),
@@ -56,9 +62,9 @@ def main() -> int:
           "| valid in one run only |")
     print("|---|---|---|---|---|---|---|---|")
     for label, fields, seed, options in cases:
-        search, rms_s, cpu_s = run(fields, "search", 1, seed, **options)
-        pred, rms_p, cpu_p = run(fields, "prediction", 1, seed, **options)
-        pred2, _, _ = run(fields, "prediction", 2, seed, **options)
+        search, rms_s, cpu_s = run(fields, "search", 1, seed, refine, **options)
+        pred, rms_p, cpu_p = run(fields, "prediction", 1, seed, refine, **options)
+        pred2, _, _ = run(fields, "prediction", 2, seed, refine, **options)
         if not (np.array_equal(pred.u, pred2.u) and np.array_equal(pred.status, pred2.status)):
             raise AssertionError(f"{label}: 1 and 2 threads differ")
         both = search.valid & pred.valid
