@@ -166,7 +166,7 @@ def pipeline(folder: Path, frames: int, repeats: int) -> list[str]:
                 elif not np.array_equal(u, first):
                     raise AssertionError(f"refine={refine}, read-ahead {ahead}: displacements differ between runs")
                 runs[ahead].append((wall, cpu, t.timing))
-        sequence.READ_AHEAD = True
+        sequence.READ_AHEAD = None   # back to the default
         for ahead in (True, False):
             rs = runs[ahead]
             wall = float(np.median([r[0] for r in rs])) / frames

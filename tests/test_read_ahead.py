@@ -3,6 +3,8 @@ identical with and without it, at most one frame read ahead, errors where they w
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import tifffile
@@ -138,3 +140,16 @@ def test_a_held_frame_buffer_is_never_reused():
     assert id(e) != id_a  # a view still holds the first buffer
     assert np.array_equal(view, (frame[1:]).astype(np.float32))
     assert not pool.accepts(frame.astype(np.float32)) and not pool.accepts(frame[:2])
+
+
+def test_read_ahead_by_default_only_where_a_core_is_free(monkeypatch):
+    """READ_AHEAD = None (the default): a background reader only when the matching threads leave a
+    core free (on 2 cores matching on both, the reader made each 24 Mpx frame 25-35 % slower)."""
+    monkeypatch.setattr(sequence, "READ_AHEAD", None)
+    monkeypatch.setattr(os, "cpu_count", lambda: 4)
+    assert not sequence.reads_ahead(None) and not sequence.reads_ahead(4)
+    assert sequence.reads_ahead(3) and sequence.reads_ahead(1)
+    monkeypatch.setattr(sequence, "READ_AHEAD", True)
+    assert sequence.reads_ahead(None)
+    monkeypatch.setattr(sequence, "READ_AHEAD", False)
+    assert not sequence.reads_ahead(1)

@@ -62,10 +62,16 @@ def texture_frequency(image: np.ndarray, noise_sigma: float = 0.0) -> float:
     # A Hann window keeps the crop's edges from adding a cross of spurious high frequencies; with the
     # power divided by sum(window^2), white noise of variance sigma^2 has the flat level sigma^2.
     window = np.outer(np.hanning(crop.shape[0]), np.hanning(crop.shape[1]))
-    power = np.abs(np.fft.fft2((crop - crop.mean()) * window)) ** 2 / (window ** 2).sum()
+    # The spectrum of a real image is symmetric: the half from rfft2 (half the work of fft2), each
+    # column but the zero and (even width) Nyquist ones counted twice, gives the full sums.
+    power = np.abs(np.fft.rfft2((crop - crop.mean()) * window)) ** 2 / (window ** 2).sum()
     power = np.maximum(power - float(noise_sigma) ** 2 if np.isfinite(noise_sigma) else power, 0.0)
-    f2 = np.fft.fftfreq(crop.shape[0])[:, None] ** 2 + np.fft.fftfreq(crop.shape[1])[None, :] ** 2
-    weight = f2 * power
+    f2 = np.fft.fftfreq(crop.shape[0])[:, None] ** 2 + np.fft.rfftfreq(crop.shape[1])[None, :] ** 2
+    twice = np.full(power.shape[1], 2.0)
+    twice[0] = 1.0
+    if crop.shape[1] % 2 == 0:
+        twice[-1] = 1.0
+    weight = f2 * power * twice
     total = weight.sum()
     return float(np.sqrt((f2 * weight).sum() / total)) if total > 0 else float("nan")
 

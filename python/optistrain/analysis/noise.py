@@ -114,7 +114,22 @@ def subset_statistics(image: np.ndarray, centres: np.ndarray, block: int):
     y0 = np.clip(np.floor(centres[:, 1] - (block - 1) / 2 + 0.5).astype(np.int64), 0, h - 1)
     x1, y1 = np.minimum(x0 + block, w), np.minimum(y0 + block, h)
     out = np.empty((len(centres), 3))
-    for k in range(len(centres)):
+    # Subsets whose block and 1 px border lie inside the image: gathered in chunks and done at once
+    # (the same differences and sums as one by one); the others, clipped, one by one below.
+    inside = (x0 >= 1) & (y0 >= 1) & (x0 + block + 1 <= w) & (y0 + block + 1 <= h)
+    windows = np.lib.stride_tricks.sliding_window_view(image, (block + 2, block + 2)) if inside.any() else None
+    done = np.flatnonzero(inside)
+    for part in np.array_split(done, max(1, -(-len(done) * (block + 2) ** 2 // 500_000))):
+        if len(part) == 0:
+            continue
+        patches = np.asarray(windows[y0[part] - 1, x0[part] - 1], dtype=np.float64)
+        # numpy's central differences at the block's pixels (np.gradient's interior formula)
+        gx = (patches[:, 1:-1, 2:] - patches[:, 1:-1, :-2]) / 2.0
+        gy = (patches[:, 2:, 1:-1] - patches[:, :-2, 1:-1]) / 2.0
+        values = patches[:, 1:-1, 1:-1]
+        g2 = 0.5 * (gx ** 2 + gy ** 2)
+        out[part] = np.column_stack([values.mean(axis=(1, 2)), values.var(axis=(1, 2)), g2.mean(axis=(1, 2))])
+    for k in np.flatnonzero(~inside):
         bx0, by0 = max(0, x0[k] - 1), max(0, y0[k] - 1)
         patch = np.asarray(image[by0:min(h, y1[k] + 1), bx0:min(w, x1[k] + 1)], dtype=np.float64)
         inner = (slice(y0[k] - by0, y1[k] - by0), slice(x0[k] - bx0, x1[k] - bx0))

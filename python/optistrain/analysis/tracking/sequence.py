@@ -22,6 +22,8 @@ with it what remains is second order plus the finite-difference noise (measured 
 
 from __future__ import annotations
 
+import os
+
 import time
 from array import array
 from collections.abc import Callable
@@ -51,9 +53,19 @@ from .tracker import Tracker, uses_csm_start
 
 __all__ = ["TRACK_SECTIONS", "track", "track_settings"]
 
-# Read the next frame in a background thread while this one is matched (False: in turn, as
-# bench/bench_track.py compares; the results are the same bit for bit).
-READ_AHEAD = True
+# Read the next frame in a background thread while this one is matched: True, False (in turn), or
+# None: only where the matching leaves a core free (threads < cores). On this 2-core machine with
+# both cores matching, the thread slowed a 24 Mpx frame by 25-35 % (`bench/bench_track.py
+# --sections pipeline`, which compares them; the results are the same bit for bit).
+READ_AHEAD: bool | None = None
+
+
+def reads_ahead(threads: int | None) -> bool:
+    """Whether a local run reads the next frame in a background thread (see READ_AHEAD)."""
+    if READ_AHEAD is not None:
+        return READ_AHEAD
+    cores = os.cpu_count() or 1
+    return (threads if threads is not None else cores) < cores
 
 # The options track() takes: matching, refinement and tracking, and the thread count.
 TRACK_SECTIONS = ("match", "refine", "track")
@@ -413,7 +425,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
         bar = tqdm(total=length, initial=start, unit="frame", disable=not progress, desc="track")
         # Locally the next frame is read and prepared while this one is matched (one frame ahead:
         # memory stays flat); a cluster's workers read ahead themselves (frame_cache.prefetch).
-        reader = ReadAhead(next_frame, background=READ_AHEAD and cluster is None)
+        reader = ReadAhead(next_frame, background=reads_ahead(threads) and cluster is None)
         timing["read"] += read0
         if previous is None:
             u, score, status, upd, grad = tracker.first_frame(image0, mask0)
