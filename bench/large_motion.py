@@ -4,7 +4,8 @@
 Data: the muDIC uniaxial tension test (``../shared/data/mudic_uniaxial_tension``, every 10th
 camera frame, 871 x 2050 px; the moving end travels ~15 px per step, 140 px in all; no ground
 truth). Every row runs ``optistrain.track(folder, ...)`` with the defaults (block 32 and step 16 by
-image size, update "auto", velocity prediction, no ROI, as a new user's first run) and:
+image size, update "auto", velocity prediction, no ROI, as a new user's first run) in the CSM mode
+(``refine=None``; IC-GN, the default since, in ``bench/track_defaults.py``) and:
 
 * ``search 4, no re-search``: ``research=None`` (what the defaults did before);
 * ``search 4 + re-search (default)``: ``research="neighbours"``, ``max_search=64``;
@@ -49,10 +50,12 @@ import optistrain
 from optistrain import Status, synthetic
 
 FOLDER = Path(__file__).resolve().parents[2] / "shared" / "data" / "mudic_uniaxial_tension"
-ROWS = [("search 4, no re-search", dict(research=None)),
-        ("search 4 + re-search (default)", dict()),
-        ("search 4 + widen only", dict(research="widen")),
-        ("search 16, no re-search", dict(search=16, research=None))]
+# In the CSM mode (refine=None), as measured in results/large_motion.md: IC-GN, track()'s default
+# since then, is compared with it in bench/track_defaults.py (and both in tests/test_large_motion.py).
+ROWS = [("search 4, no re-search", dict(research=None, refine=None)),
+        ("search 4 + re-search (default)", dict(refine=None)),
+        ("search 4 + widen only", dict(research="widen", refine=None)),
+        ("search 16, no re-search", dict(search=16, research=None, refine=None))]
 
 
 def one_run(options: dict, threads: int | None) -> dict:
