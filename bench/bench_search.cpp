@@ -9,6 +9,10 @@
 //   BM_MatchGridStep   the same against the grid step (issue 15's dense mode): block 16, search
 //                      +-16, the two image-shift iterations (match()'s defaults), steps 16 .. 1;
 //                      counter cpu_us_per_point (thread CPU time per block).
+//   BM_MatchPropagate  match::match_propagate on one thread (strategy="propagate"): a 512 x 512 and a
+//                      2048 x 2048 speckle pair (in cache / not) translated by (5.3, -2.7) px, block 32, step 16, search +-16,
+//                      match()'s defaults (two image-shift steps, min_score 0.5); counter
+//                      cpu_us_per_point.
 // Arguments: block side n = 16/32/64, search half-width s = 8/16.
 // Counters (over the wall-clock time of the timed loop; the cpu_ ones over its thread CPU time): GFLOP/s of the correlation (2 n^2 (2s+1)^2 useful flops per block: one multiply and
 // one add per template pixel and candidate; the evaluate() row counts the same flops, so its
@@ -20,6 +24,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdint>
 #include <cstdio>
 #include <ctime>
@@ -32,6 +37,7 @@
 #include "optistrain/match/correlate.hpp"
 #include "optistrain/match/csm.hpp"
 #include "optistrain/match/match_grid.hpp"
+#include "optistrain/match/propagate.hpp"
 #include "optistrain/match/settings.hpp"
 
 namespace {
@@ -208,9 +214,61 @@ void BM_MatchGridStep(benchmark::State& state) {
   state.counters["cpu_us_per_point"] = 1e6 * clock.cpu_seconds() / (static_cast<double>(count) * state.iterations());
 }
 
+// A speckle pattern: Gaussian dots of radius ~2 px at random positions, evaluated exactly at
+// (x - ux, y - uy), so the second image is the first translated by (ux, uy) with no interpolation.
+std::vector<float> speckle(int side, double ux, double uy) {
+  std::mt19937 gen(7);
+  std::uniform_real_distribution<double> pos(-8.0, side + 8.0);
+  const int dots = side * side / 12;
+  std::vector<double> px(side * static_cast<std::size_t>(side), 20.0);
+  constexpr double kRadius = 2.0, kReach = 7.0;
+  for (int d = 0; d < dots; ++d) {
+    const double cx = pos(gen) + ux, cy = pos(gen) + uy;
+    for (int y = std::max(0, static_cast<int>(cy - kReach)); y <= std::min(side - 1, static_cast<int>(cy + kReach)); ++y)
+      for (int x = std::max(0, static_cast<int>(cx - kReach)); x <= std::min(side - 1, static_cast<int>(cx + kReach)); ++x) {
+        const double r2 = (x - cx) * (x - cx) + (y - cy) * (y - cy);
+        px[static_cast<std::size_t>(y) * side + x] += 120.0 * std::exp(-r2 / (kRadius * kRadius));
+      }
+  }
+  std::vector<float> out(px.size());
+  for (std::size_t i = 0; i < px.size(); ++i) out[i] = static_cast<float>(std::min(255.0, px[i]));
+  return out;
+}
+
+// Seeded propagation over a whole grid, one thread; reported per grid, with the CPU time per point.
+void BM_MatchPropagate(benchmark::State& state) {
+  const int kSide = static_cast<int>(state.range(0)), n = 32, step = 16;
+  const auto ref_px = speckle(kSide, 0.0, 0.0), cur_px = speckle(kSide, 5.3, -2.7);
+  const ImageView ref(ref_px.data(), kSide, kSide), cur(cur_px.data(), kSide, kSide);
+  match::Settings settings;
+  settings.block = n, settings.search = 16, settings.threads = 1, settings.shift_iterations = 2;
+  settings.min_score = 0.5, settings.min_std = 0.77;
+  const int rows = (kSide - n) / step + 1, cols = rows;
+  const std::size_t count = static_cast<std::size_t>(rows) * cols;
+  std::vector<double> centres(2 * count);
+  for (int r = 0; r < rows; ++r)
+    for (int c = 0; c < cols; ++c) {
+      centres[2 * (r * cols + c)] = c * step + 0.5 * (n - 1);
+      centres[2 * (r * cols + c) + 1] = r * step + 0.5 * (n - 1);
+    }
+  std::vector<double> u(2 * count), score(count);
+  std::vector<std::uint8_t> status(count);
+  const LoopClock clock;
+  for (auto _ : state) {
+    match::match_propagate(ref, cur, centres.data(), rows, cols, nullptr, settings, match::PropagationSettings{},
+                           match::PointResults{u.data(), score.data(), status.data()});
+    benchmark::DoNotOptimize(u.data());
+    benchmark::ClobberMemory();
+  }
+  state.SetItemsProcessed(state.iterations() * static_cast<std::int64_t>(count));
+  state.counters["points"] = static_cast<double>(count);
+  state.counters["cpu_us_per_point"] = 1e6 * clock.cpu_seconds() / (static_cast<double>(count) * state.iterations());
+}
+
 BENCHMARK(BM_CrossCorrelate)->ArgNames({"block", "search"})->ArgsProduct({{16, 32, 64}, {8, 16}});
 BENCHMARK(BM_CsmEvaluate)->ArgNames({"block", "search"})->ArgsProduct({{16, 32, 64}, {8, 16}});
 BENCHMARK(BM_MatchGrid)->ArgNames({"block", "search"})->ArgsProduct({{16, 32}, {8}})->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_MatchPropagate)->ArgName("side")->Arg(512)->Arg(2048)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_MatchGridStep)->ArgName("step")->Arg(16)->Arg(8)->Arg(4)->Arg(2)->Arg(1)->Unit(benchmark::kMillisecond);
 
 std::string describe_peak() {

@@ -7,6 +7,7 @@ add_library(optistrain_core STATIC
   src/match/match_points.cpp
   src/match/match_grid.cpp
   src/match/cell_sums.cpp
+  src/match/neighbourhood_sums.cpp
   src/match/strip_correlate.cpp
   src/match/propagate.cpp
   src/filter/outliers.cpp
@@ -30,6 +31,8 @@ target_compile_options(optistrain_core PRIVATE -Wall -Wextra -fno-math-errno -fn
 # The image-shift resampling runs in AVX clones but rounds as the baseline code does (no fused
 # multiply-adds), so vectorising it changed no sample: the results stayed those of before, bit for bit.
 set_source_files_properties(src/match/match_points.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
+# The nine-shift sums round alike in every clone (neighbourhood_sums.hpp).
+set_source_files_properties(src/match/neighbourhood_sums.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 if(OPTISTRAIN_ARCH)
   target_compile_options(optistrain_core PRIVATE -march=${OPTISTRAIN_ARCH})
 endif()

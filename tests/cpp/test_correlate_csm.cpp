@@ -416,3 +416,90 @@ TEST(CsmSurface, ExtremeWindowsAreClippedNotOverflowed) {
 }
 
 }  // namespace
+
+// ---------------------------------------------------------------------------------------------
+// CsmSurface::search_neighbourhood (the image-shift steps' nine candidates)
+
+// The (n + 2) x (n + 2) area of cur around the block at (x0, y0) (candidates -1..1), copied into
+// rows of `stride` floats whose padding holds `pad` (which the kernels must never use).
+std::vector<float> neighbourhood_area(const ImageView& cur, int x0, int y0, int n, int stride, float pad) {
+  std::vector<float> area(static_cast<std::size_t>(n + 2) * stride, pad);
+  for (int r = 0; r < n + 2; ++r)
+    for (int c = 0; c < n + 2; ++c) area[static_cast<std::size_t>(r) * stride + c] = cur.at(x0 - 1 + c, y0 - 1 + r);
+  return area;
+}
+
+// Every block side from 3 to 70 (one lane group to five, with every remainder), k with and without
+// the NMSE term, a gain/offset map, and padding full of NaN: the nine values equal the direct
+// definition to 1e-5 and search()'s over the same window to 5e-6 (the sums only run in another
+// order; both float correlations are off the double definition by up to ~2e-6 here); the window
+// and the argmax are search()'s.
+TEST(CsmSurface, NeighbourhoodMatchesDirectDefinitionAndSearch) {
+  const Pair p(100, 100, 23);
+  CsmSurface s, generic;
+  for (int n = 3; n <= 70; ++n)
+    for (double k : {0.0, 0.2})
+      for (double gain : {1.0, 0.8}) {
+        SCOPED_TRACE(testing::Message() << "n=" << n << " k=" << k << " gain=" << gain);
+        const double offset = gain == 1.0 ? 0.0 : 12.0;
+        const int x0 = 100 - n - 6, y0 = 4;  // the area is centred on the true shift (3, -2)
+        const int stride = n + 2 + (n % 5);
+        const auto area = neighbourhood_area(p.cur_view(), x0 + 3, y0 - 2, n, stride, std::nanf(""));
+        const ImageView av(area.data(), n + 2, n + 2, stride);
+        ASSERT_EQ(s.set_block(p.ref_view(), x0, y0, n, 0.0), Status::ok);
+        ASSERT_EQ(s.search_neighbourhood(av, k, gain, offset), Status::ok);
+        ASSERT_EQ(generic.set_block(p.ref_view(), x0, y0, n, 0.0), Status::ok);
+        ASSERT_EQ(generic.search(av, 1, 1, Window{-1, 1, -1, 1}, k, gain, offset), Status::ok);
+        ASSERT_EQ(s.window().dx_min, -1);
+        ASSERT_EQ(s.window().dy_max, 1);
+        ASSERT_EQ(s.values().size(), 9u);
+        for (int dy = -1; dy <= 1; ++dy)
+          for (int dx = -1; dx <= 1; ++dx) {
+            const double v = s.at(dx, dy);
+            ASSERT_NEAR(v, direct_csm(p.ref_view(), p.cur_view(), x0, y0, n, 3 + dx, -2 + dy, k, gain, offset), 1e-5)
+                << "dx=" << dx << " dy=" << dy;
+            ASSERT_NEAR(v, generic.at(dx, dy), 5e-6) << "dx=" << dx << " dy=" << dy;
+          }
+        int px, py, gx, gy;
+        double best, gbest;
+        s.argmax(&px, &py, &best), generic.argmax(&gx, &gy, &gbest);
+        if (std::abs(best - gbest) > 1e-5) {  // a near tie may fall either way
+          EXPECT_EQ(px, gx);
+          EXPECT_EQ(py, gy);
+        }
+      }
+}
+
+// At the true shift the centre wins; with a hot pixel (1e30, the float32 maximum) in the area's
+// last column only the candidates whose block contains it change (dx = +1): the others are
+// bit-identical to the clean area's (no sum subtracts), and nothing is NaN. Without a block:
+// low_texture.
+TEST(CsmSurface, NeighbourhoodHotPixelAndStatuses) {
+  const Pair p(80, 80, 29);
+  const int n = 20, x0 = 30, y0 = 30;
+  CsmSurface s;
+  const auto clean_area = neighbourhood_area(p.cur_view(), x0 + 3, y0 - 2, n, n + 2, 0.0f);
+  const ImageView clean_view(clean_area.data(), n + 2, n + 2);
+  EXPECT_EQ(s.search_neighbourhood(clean_view, 0.2), Status::low_texture);
+  ASSERT_EQ(s.set_block(p.ref_view(), x0, y0, n, 0.0), Status::ok);
+  ASSERT_EQ(s.search_neighbourhood(clean_view, 0.2), Status::ok);
+  const std::vector<double> clean = s.values();
+  int px, py;
+  double best;
+  s.argmax(&px, &py, &best);
+  EXPECT_EQ(px, 0);
+  EXPECT_EQ(py, 0);
+  for (float hot : {1e30f, 3.4028235e38f}) {
+    SCOPED_TRACE(testing::Message() << "hot pixel " << hot);
+    std::vector<float> area(clean_area);
+    area[10 * (n + 2) + (n + 1)] = hot;  // row 10, last column: only in the dx = +1 blocks
+    ASSERT_EQ(s.search_neighbourhood(ImageView(area.data(), n + 2, n + 2), 0.2), Status::ok);
+    for (int i = 0; i < 9; ++i) {
+      ASSERT_TRUE(std::isfinite(s.values()[i]));
+      if (i % 3 != 2)
+        ASSERT_EQ(s.values()[i], clean[i]) << "candidate " << i;
+      else
+        EXPECT_NE(s.values()[i], clean[i]) << "candidate " << i;
+    }
+  }
+}

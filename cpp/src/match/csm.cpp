@@ -11,11 +11,13 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <vector>
 
 #include "clones.hpp"
 #include "match/grey_scale.hpp"
+#include "match/neighbourhood_sums.hpp"
 #include "optistrain/match/correlate.hpp"
 
 namespace optistrain::match {
@@ -54,6 +56,31 @@ void csm_from_sums(const double* x, const double* s1, const double* q1, std::siz
 double median(double* v, int count) {
   std::nth_element(v, v + count / 2, v + count);
   return v[count / 2];
+}
+
+// The median of 25 values, the one with at most 12 below it and at most 12 above: counted for
+// each in turn (branch-free, vectorised; nth_element's partitioning took 4 times as long). The
+// same value as median(v, 25) always; that one where NaNs leave no such value.
+OPTISTRAIN_CLONES
+double median25(double* v) {
+  double padded[32];  // whole vectors; NaN compares false, so the padding is never counted
+  std::copy_n(v, 25, padded);
+  std::fill(padded + 25, padded + 32, std::numeric_limits<double>::quiet_NaN());
+  for (int i = 0; i < 25; ++i) {
+    int below = 0, equal = 0;
+    for (int j = 0; j < 32; ++j) below += padded[j] < v[i], equal += padded[j] == v[i];
+    if (below <= 12 && 12 < below + equal) return v[i];
+  }
+  return median(v, 25);
+}
+
+// The median of 5 x 5 samples of the mapped grey levels gain * b + offset spread over the w x h
+// rectangle at (x, y) of `cur`: a level near cur's that one hot pixel cannot move far.
+double grey_level(const ImageView& cur, int x, int y, int w, int h, double gain, double offset) {
+  double samples[25];
+  for (int i = 0; i < 5; ++i)
+    for (int j = 0; j < 5; ++j) samples[5 * i + j] = gain * cur.at(x + j * (w - 1) / 4, y + i * (h - 1) / 4) + offset;
+  return median25(samples);
 }
 
 // Sums of n consecutive values along the rows of two row-major arrays x, y of `rows` rows of
@@ -166,46 +193,75 @@ struct BlockStats {
 };
 
 // Mean and variance in double (exact enough for any float32 grey levels: no overflow below
-// 1e150). Each sum runs down the columns first (`col`: n doubles of scratch, the loops over c
-// vectorise) and then across them: a fixed order, never changed by the thread count.
+// 1e150). Each sum runs down the columns first (8 columns at a time in registers; `col`: n doubles
+// of scratch) and then across them: a fixed order, never changed by the thread count. The
+// template is written twice: rows of n floats (`tmpl`) and rows of `padded_len` floats, zero
+// beyond n (`padded`, for the nine-shift kernel).
+#pragma GCC diagnostic ignored "-Wpsabi"  // vectors never cross a non-inlined call boundary
+typedef float v8f __attribute__((vector_size(32)));
+typedef double v8d __attribute__((vector_size(64)));
+
 OPTISTRAIN_CLONES
-BlockStats block_template(const float* block, std::ptrdiff_t stride, int n, double min_std, float* tmpl, double* col) {
+BlockStats block_template(const float* block, std::ptrdiff_t stride, int n, double min_std, float* tmpl, float* padded,
+                          int padded_len, double* col) {
   BlockStats st;
   const double nn = static_cast<double>(n) * n;
+  const int whole = n / 8 * 8;
   auto total = [&] {
     double sum = 0.0;
     for (int c = 0; c < n; ++c) sum += col[c];
     return sum;
   };
-  std::fill(col, col + n, 0.0);
-  for (int r = 0; r < n; ++r) {
-    const float* row = block + r * stride;
-    for (int c = 0; c < n; ++c) col[c] += row[c];
-  }
-  const double mean = total() / nn;
-  std::fill(col, col + n, 0.0);
-  for (int r = 0; r < n; ++r) {
-    const float* row = block + r * stride;
-    for (int c = 0; c < n; ++c) {
-      const double t = row[c] - mean;
-      col[c] += t * t;
+  // col[c] = sum over the rows of f(row[c], r, c) (a double), in row order for each column. Four
+  // groups of 8 columns at a time where there are four (independent sums: their additions overlap).
+  auto column_sums = [&](auto f_vec, auto f_one) {
+    auto at = [&](int r, int c) {
+      v8f v;
+      std::memcpy(&v, block + r * stride + c, sizeof v);
+      return __builtin_convertvector(v, v8d);
+    };
+    int c = 0;
+    for (; c + 32 <= whole; c += 32) {
+      v8d acc[4] = {};
+      for (int r = 0; r < n; ++r)
+        for (int g = 0; g < 4; ++g) acc[g] += f_vec(at(r, c + 8 * g), r, c + 8 * g);
+      std::memcpy(col + c, acc, sizeof acc);
     }
-  }
+    for (; c < whole; c += 8) {
+      v8d acc = {};
+      for (int r = 0; r < n; ++r) acc += f_vec(at(r, c), r, c);
+      std::memcpy(col + c, &acc, sizeof acc);
+    }
+    for (int c = whole; c < n; ++c) {
+      double acc = 0.0;
+      for (int r = 0; r < n; ++r) acc += f_one(static_cast<double>(block[r * stride + c]), r, c);
+      col[c] = acc;
+    }
+  };
+  column_sums([](v8d v, int, int) { return v; }, [](double v, int, int) { return v; });
+  const double mean = total() / nn;
+  column_sums([&](v8d v, int, int) { const v8d t = v - mean; return t * t; },
+              [&](double v, int, int) { const double t = v - mean; return t * t; });
   const double s_tt = total();
   const double std_a = std::sqrt(s_tt / nn);
   st.mean = mean, st.s_tt = s_tt;
   st.textured = s_tt > 0.0 && std::isfinite(s_tt) && std_a > min_std;
   if (!st.textured) return st;
   const double scale = grey_scale(std_a);  // the scaled template's std is in [1, 2)
-  std::fill(col, col + n, 0.0);
-  for (int r = 0; r < n; ++r) {
-    const float* row = block + r * stride;
-    float* t = tmpl + static_cast<std::size_t>(r) * n;
-    for (int c = 0; c < n; ++c) {
-      t[c] = static_cast<float>((row[c] - mean) * scale);
-      col[c] += t[c];
-    }
-  }
+  for (int r = 0; r < n; ++r) std::fill(padded + r * padded_len + n, padded + (r + 1) * padded_len, 0.0f);
+  // The template value, stored in both layouts; the column sums add it as stored (a float).
+  column_sums(
+      [&](v8d v, int r, int c) {
+        const v8f t = __builtin_convertvector((v - mean) * scale, v8f);
+        std::memcpy(tmpl + static_cast<std::size_t>(r) * n + c, &t, sizeof t);
+        std::memcpy(padded + static_cast<std::size_t>(r) * padded_len + c, &t, sizeof t);
+        return __builtin_convertvector(t, v8d);
+      },
+      [&](double v, int r, int c) {
+        const float t = static_cast<float>((v - mean) * scale);
+        tmpl[static_cast<std::size_t>(r) * n + c] = padded[static_cast<std::size_t>(r) * padded_len + c] = t;
+        return static_cast<double>(t);
+      });
   st.scale = scale, st.tmpl_sum = total();
   return st;
 }
@@ -255,12 +311,40 @@ Status CsmSurface::set_block(const ImageView& ref, int x0, int y0, int n, double
   if (n <= 0 || !ref.contains_rect(x0, y0, n, n)) return Status::outside;
 
   const std::size_t nn = static_cast<std::size_t>(n) * n;
+  const int padded = detail::neighbourhood_row_length(n);
   tmpl_.resize(nn);
+  tmpl_padded_.resize(static_cast<std::size_t>(n) * padded);
   col_.resize(n);
-  const BlockStats st = block_template(ref.row(y0) + x0, ref.stride, n, min_std, tmpl_.data(), col_.data());
+  const BlockStats st =
+      block_template(ref.row(y0) + x0, ref.stride, n, min_std, tmpl_.data(), tmpl_padded_.data(), padded, col_.data());
   if (!st.textured) return Status::low_texture;
   const double mean = st.mean, s_tt = st.s_tt, scale = st.scale, tmpl_sum = st.tmpl_sum;
   n_ = n, mean_ = mean, s_tt_ = s_tt, scale_ = scale, tmpl_sum_ = tmpl_sum;
+  return Status::ok;
+}
+
+Status CsmSurface::search_neighbourhood(const ImageView& area, double k, double gain, double offset) {
+  window_ = Window{};
+  values_.clear();
+  if (n_ <= 0) return Status::low_texture;
+  const int n = n_, m = n + 2, row_len = detail::neighbourhood_row_length(n);
+  // As search() does for the block at (1, 1): cur's level from the block's own position, the
+  // area mapped to b1 = (gain * b + offset - c1) * scale and zero-padded.
+  const double level = grey_level(area, 1, 1, n, n, gain, offset);
+  const float fgain = static_cast<float>(gain * scale_);
+  const float fshift = static_cast<float>((offset - level) * scale_);
+  const double c1 = offset - static_cast<double>(fshift) / scale_;
+  area_.resize(static_cast<std::size_t>(m) * row_len);
+  fill_area(area.row(0), area.stride, m, m, fgain, fshift, area_.data(), row_len);
+  double x[9], s1[9], q1[9];
+  detail::correlate_neighbourhood(tmpl_padded_.data(), row_len, n, area_.data(), row_len, x);
+  box_scratch_.resize(8 * static_cast<std::size_t>(row_len));
+  detail::box_sums_neighbourhood(area_.data(), row_len, n, box_scratch_.data(), s1, q1);
+  window_ = Window{-1, 1, -1, 1};
+  values_.resize(9);
+  const double alpha = (c1 - mean_) * scale_ * tmpl_sum_;
+  csm_from_sums(x, s1, q1, 9, 0.0, alpha, (c1 - mean_) * scale_, s_tt_ * scale_ * scale_,
+                static_cast<double>(n) * n, k, values_.data());
   return Status::ok;
 }
 
@@ -297,12 +381,7 @@ Status CsmSurface::search(const ImageView& cur, int x0, int y0, const Window& wa
   double level = raw ? raw->c1 : 0.0;
   if (!raw) {
     const bool own = cur.contains_rect(x0, y0, n, n);
-    const int sx = own ? x0 : ax, sy = own ? y0 : ay, sw = own ? n : area_cols, sh = own ? n : area_rows;
-    double samples[25];
-    for (int i = 0; i < 5; ++i)
-      for (int j = 0; j < 5; ++j)
-        samples[5 * i + j] = gain * cur.at(sx + j * (sw - 1) / 4, sy + i * (sh - 1) / 4) + offset;
-    level = median(samples, 25);
+    level = own ? grey_level(cur, x0, y0, n, n, gain, offset) : grey_level(cur, ax, ay, area_cols, area_rows, gain, offset);
   }
 
   // Search area b1 = (gain * b + offset - c1) * scale, zero-padded to whole lane groups; c1 is then

@@ -4,6 +4,7 @@
 #include <omp.h>
 
 #include <cmath>
+#include <cstring>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -45,21 +46,46 @@ void keys_weights(double t, float w[4]) {
 }
 
 // The separable 4-tap resampling of resample(): rows first (m + 3 rows of m samples from `src`,
-// into `tmp`), then columns (m x m, into `dst`). Vectorised per CPU (AVX-512/AVX2 clones); this
-// file is compiled with -ffp-contract=off, so every clone rounds each product and sum as the
-// baseline code does: the same samples, bit for bit, whichever clone runs.
+// into `tmp`), then columns (m x m, into `dst`); tmp and dst rows are `len` floats apart (m rounded
+// up to whole vectors). Along the rows whole vectors are read from `src` as far as they stay in its
+// m + 3 columns, the rest sample by sample; tmp's columns from m on are never written, so they stay
+// as the caller zeroed them and the column pass reads whole vectors (dst's columns from m on: 0).
+// Vectorised per CPU (AVX-512/AVX2 clones); this file is compiled with -ffp-contract=off, so every
+// clone rounds each product and sum as the baseline code does: the same samples, bit for bit,
+// whichever clone runs.
+#pragma GCC diagnostic ignored "-Wpsabi"  // vectors never cross a non-inlined call boundary
+typedef float v16 __attribute__((vector_size(64)));
+constexpr int kLanes = 16;
+
+inline v16 load16(const float* p) {
+  v16 v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
+}
+inline void store16(float* p, v16 v) { std::memcpy(p, &v, sizeof v); }
+
+inline int resample_row_length(int m) { return (m + kLanes - 1) / kLanes * kLanes; }
+
 OPTISTRAIN_CLONES
 void resample_separable(const float* src, std::ptrdiff_t stride, int m, const float wx[4], const float wy[4], float* tmp,
                         float* dst) {
+  const int len = resample_row_length(m), whole = m / kLanes * kLanes;
+  // The weights in registers (the stores below could alias them for all the compiler knows).
+  const float x0 = wx[0], x1 = wx[1], x2 = wx[2], x3 = wx[3], y0 = wy[0], y1 = wy[1], y2 = wy[2], y3 = wy[3];
+  const v16 vx0 = v16{} + x0, vx1 = v16{} + x1, vx2 = v16{} + x2, vx3 = v16{} + x3;
+  const v16 vy0 = v16{} + y0, vy1 = v16{} + y1, vy2 = v16{} + y2, vy3 = v16{} + y3;
   for (int j = 0; j < m + 3; ++j) {
     const float* s = src + j * stride;
-    float* d = tmp + static_cast<std::size_t>(j) * m;
-    for (int i = 0; i < m; ++i) d[i] = wx[0] * s[i] + wx[1] * s[i + 1] + wx[2] * s[i + 2] + wx[3] * s[i + 3];
+    float* d = tmp + static_cast<std::size_t>(j) * len;
+    for (int i = 0; i < whole; i += kLanes)
+      store16(d + i, vx0 * load16(s + i) + vx1 * load16(s + i + 1) + vx2 * load16(s + i + 2) + vx3 * load16(s + i + 3));
+    for (int i = whole; i < m; ++i) d[i] = x0 * s[i] + x1 * s[i + 1] + x2 * s[i + 2] + x3 * s[i + 3];
   }
   for (int j = 0; j < m; ++j)
-    for (int i = 0; i < m; ++i) {
-      const float* col = tmp + static_cast<std::size_t>(j) * m + i;
-      dst[static_cast<std::size_t>(j) * m + i] = wy[0] * col[0] + wy[1] * col[m] + wy[2] * col[2 * m] + wy[3] * col[3 * m];
+    for (int i = 0; i < len; i += kLanes) {
+      const float* col = tmp + static_cast<std::size_t>(j) * len + i;
+      store16(dst + static_cast<std::size_t>(j) * len + i,
+              vy0 * load16(col) + vy1 * load16(col + len) + vy2 * load16(col + 2 * len) + vy3 * load16(col + 3 * len));
     }
 }
 
@@ -74,18 +100,22 @@ struct PointMatcher::Impl {
   bool edge_at_border = false;  // see PointMatcher::peak_at_image_border
 
   // Samples cur over (n + 2) x (n + 2) pixels at (x0 - 1 + i + ux, y0 - 1 + j + uy), separably
-  // (a uniform shift has the same weights everywhere). False when the taps leave the image.
+  // (a uniform shift has the same weights everywhere), into `shifted` (rows shifted_stride()
+  // apart). False when the taps leave the image.
   bool resample(const ImageView& cur, int x0, int y0, int n, double ux, double uy) {
     const int ix = static_cast<int>(std::floor(ux)), iy = static_cast<int>(std::floor(uy));
     const int m = n + 2, left = x0 - 1 + ix - 1, top = y0 - 1 + iy - 1;
     if (!cur.contains_rect(left, top, m + 3, m + 3)) return false;
     float wx[4], wy[4];
     keys_weights(ux - ix, wx), keys_weights(uy - iy, wy);
-    rows_tmp.resize(static_cast<std::size_t>(m + 3) * m);
-    shifted.resize(static_cast<std::size_t>(m) * m);
+    const int len = resample_row_length(m);
+    // Zeroed once: the columns from m on are never written (see resample_separable).
+    if (rows_tmp.size() != static_cast<std::size_t>(m + 3) * len) rows_tmp.assign(static_cast<std::size_t>(m + 3) * len, 0.0f);
+    shifted.resize(static_cast<std::size_t>(m) * len);
     resample_separable(cur.row(top) + left, cur.stride, m, wx, wy, rows_tmp.data(), shifted.data());
     return true;
   }
+  std::ptrdiff_t shifted_stride() const { return resample_row_length(settings.block + 2); }
 
   // One image-shift step: the 3 x 3 CSM of the block against `cur` resampled at (ux, uy) and its
   // closed-form peak offset (dx, dy); `centre`: the CSM at (ux, uy) itself. With `at_peak`, false
@@ -97,9 +127,12 @@ struct PointMatcher::Impl {
     const Settings& s = settings;
     const int n = s.block;
     if (!resample(cur, x0, y0, n, ux, uy)) return false;  // near the border
-    const ImageView area(shifted.data(), n + 2, n + 2);
-    // In `area` the block sits at (1, 1): candidates -1..1 around the current estimate.
-    if (surface.search(area, 1, 1, Window{-1, 1, -1, 1}, s.k, s.gain, s.offset) != Status::ok) return false;
+    const ImageView area(shifted.data(), n + 2, n + 2, shifted_stride());
+    // In `area` the block sits at (1, 1): candidates -1..1 around the current estimate (the nine-shift
+    // kernels from a 3 px block on; search() is the same CSM but for rounding).
+    const Status st = n >= 3 ? surface.search_neighbourhood(area, s.k, s.gain, s.offset)
+                             : surface.search(area, 1, 1, Window{-1, 1, -1, 1}, s.k, s.gain, s.offset);
+    if (st != Status::ok) return false;
     for (int i = 0; i < 9; ++i) patch[i] = surface.values()[i];
     *centre = patch[4];
     if (at_peak) {

@@ -80,6 +80,13 @@ class CsmSurface {
   Status search(const ImageView& cur, int x0, int y0, const Window& wanted, double k, double gain = 1.0,
                 double offset = 0.0, const RawCorrelation* raw = nullptr);
 
+  // The nine candidates (-1..1)^2 of the block at (1, 1) of `area`, an (n + 2) x (n + 2) image (n:
+  // the block set): the search of an image-shift step. The values are search(area, 1, 1,
+  // {-1, 1, -1, 1}, k, gain, offset)'s but for float rounding (the sums run in another order:
+  // neighbourhood_sums.hpp), the same on every CPU. Returns ok, or low_texture without a block;
+  // window() and values() then hold the nine values as after search(). Needs n >= 3.
+  Status search_neighbourhood(const ImageView& area, double k, double gain = 1.0, double offset = 0.0);
+
   // set_block(ref, x0, y0, ...) then search(cur, x0, y0, ...).
   Status evaluate(const ImageView& ref, const ImageView& cur, int x0, int y0, int n,
                   const Window& wanted, double k, double min_std, double gain = 1.0, double offset = 0.0);
@@ -100,6 +107,7 @@ class CsmSurface {
   double scale_ = 1.0;              // power of two applied to the grey levels (see above)
   double tmpl_sum_ = 0.0;           // sum of the float template (0 but for its rounding)
   std::vector<float> tmpl_, area_, corr_;
+  std::vector<float> tmpl_padded_;  // tmpl_ with rows of neighbourhood_row_length(n) floats, zero-padded
   std::vector<double> col_, box_scratch_, box_s_, box_q_, raw_, values_;
 };
 
