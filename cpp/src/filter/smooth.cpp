@@ -26,11 +26,45 @@ void gaussian_smooth(double* u, const std::uint8_t* status, int rows, int cols, 
   const std::size_t n = static_cast<std::size_t>(rows) * cols;
   std::vector<double> out(u, u + 2 * n);
   auto valid = [&](std::size_t k) { return is_valid(static_cast<Status>(status[k])); };
+  // Valid points per row: a row with all of them valid needs no check point by point.
+  std::vector<int> valid_in_row(rows, 0);
+  for (int r = 0; r < rows; ++r)
+    for (int c = 0; c < cols; ++c) valid_in_row[r] += valid(static_cast<std::size_t>(r) * cols + c);
+  const double w_sum = [&] {
+    double sum = 0.0;
+    for (int dr = -radius; dr <= radius; ++dr)
+      for (int dc = -radius; dc <= radius; ++dc) sum += w[dr + radius] * w[dc + radius];
+    return sum;
+  }();
+  // Whether every point of the (2 radius + 1)^2 neighbourhood of (r, c) is inside the grid and valid.
+  auto full_neighbourhood = [&](int r, int c) {
+    if (r < radius || r + radius >= rows || c < radius || c + radius >= cols) return false;
+    for (int rr = r - radius; rr <= r + radius; ++rr) {
+      if (valid_in_row[rr] == cols) continue;
+      for (int cc = c - radius; cc <= c + radius; ++cc)
+        if (!valid(static_cast<std::size_t>(rr) * cols + cc)) return false;
+    }
+    return true;
+  };
 #pragma omp parallel for schedule(static) num_threads(thread_count(threads))
   for (int r = 0; r < rows; ++r)
     for (int c = 0; c < cols; ++c) {
       const std::size_t i = static_cast<std::size_t>(r) * cols + c;
       if (!valid(i)) continue;
+      if (full_neighbourhood(r, c)) {
+        // Symmetric weights about the point: the plane's normal equations decouple (the sums of
+        // w dr, w dc and w dr dc vanish), and its value at the point is the weighted mean.
+        double su = 0.0, sv = 0.0;
+        for (int dr = -radius; dr <= radius; ++dr) {
+          const double* row = u + 2 * (static_cast<std::size_t>(r + dr) * cols + c - radius);
+          for (int dc = -radius; dc <= radius; ++dc) {
+            const double wk = w[dr + radius] * w[dc + radius];
+            su += wk * row[2 * (dc + radius)], sv += wk * row[2 * (dc + radius) + 1];
+          }
+        }
+        out[2 * i] = su / w_sum, out[2 * i + 1] = sv / w_sum;
+        continue;
+      }
       // Weighted sums for a local plane fit u ~ a + b dr + e dc; the smoothed value is a.
       Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
       Eigen::Matrix<double, 3, 2> B = Eigen::Matrix<double, 3, 2>::Zero();
