@@ -3,6 +3,7 @@ add_library(optistrain_core STATIC
   src/match/correlate.cpp
   src/match/settings.cpp
   src/match/csm.cpp
+  src/match/csm_at.cpp
   src/match/subpixel.cpp
   src/match/match_points.cpp
   src/match/match_grid.cpp

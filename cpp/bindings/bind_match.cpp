@@ -5,6 +5,7 @@
 
 #include "common.hpp"
 #include "optistrain/match/csm.hpp"
+#include "optistrain/match/csm_at.hpp"
 #include "optistrain/match/match_grid.hpp"
 #include "optistrain/match/match_points.hpp"
 #include "optistrain/match/propagate.hpp"
@@ -58,6 +59,26 @@ py::tuple match_points(const carray<float>& ref, const carray<float>& cur, const
   }
   if (st) return py::make_tuple(result[0], result[1], result[2], started);
   return result;
+}
+
+py::tuple csm_at_points(const carray<float>& ref, const carray<float>& cur, const carray<double>& centres,
+                        const carray<int>& displacements, const py::object& active, const match::Settings& s) {
+  const ImageView r = view_of(ref, "ref"), c = view_of(cur, "cur");
+  require(centres.ndim() == 2 && centres.shape(1) == 2, "centres must be a (n, 2) float64 array");
+  const std::size_t n = static_cast<std::size_t>(centres.shape(0));
+  require(displacements.ndim() == 2 && static_cast<std::size_t>(displacements.shape(0)) == n &&
+              displacements.shape(1) == 2,
+          "displacements must be a (n, 2) int32 array");
+  match::validate(s);
+  const auto mask = optional_mask(active, n, "active");
+  carray<double> score(static_cast<py::ssize_t>(n));
+  carray<std::uint8_t> status(static_cast<py::ssize_t>(n));
+  {
+    py::gil_scoped_release release;
+    match::csm_at_points(r, c, centres.data(), displacements.data(), data_or_null(mask), n, s, score.mutable_data(),
+                         status.mutable_data());
+  }
+  return py::make_tuple(score, status);
 }
 
 py::tuple match_grid(const carray<float>& ref, const carray<float>& cur, int x0, int y0, int step, int rows,
@@ -154,6 +175,10 @@ void register_match(py::module_& m) {
         "Match blocks at (n, 2) centres; returns (u (n, 2), score (n,), status (n,)). starts: (n, 2) float64 "
         "sub-pixel starts (NaN rows: the search) matched without the integer search where the start holds "
         "(PointMatcher::match_started); with them the result is (u, score, status, started (n,) uint8).");
+  m.def("csm_at_points", &csm_at_points, py::arg("ref").noconvert(), py::arg("cur").noconvert(),
+        py::arg("centres").noconvert(), py::arg("displacements").noconvert(), py::arg("active"), py::arg("settings"),
+        "The CSM of each block at one integer displacement (n, 2) int32, no search; returns (score (n,), status "
+        "(n,)): ok, low_score (score <= settings.min_score), outside or low_texture.");
   m.def("match_grid", &match_grid, py::arg("ref").noconvert(), py::arg("cur").noconvert(), py::arg("x0"),
         py::arg("y0"), py::arg("step"), py::arg("rows"), py::arg("cols"), py::arg("active"), py::arg("settings"),
         py::arg("grey_levels") = py::none(),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy
 import numpy.typing
 import typing
-__all__: list[str] = ['BSplineImage', 'MatchSettings', 'PropagationSettings', 'RefineOutcome', 'RefineSettings', 'RefineShape', 'Status', 'StrainMeasure', 'Subpixel', 'csm_surface', 'fill_lost', 'gaussian_smooth', 'grid_grey_levels', 'interpolate_displacement', 'match_grid', 'match_points', 'match_propagate', 'refine_points', 'replace_anomalous_rms', 'replace_normalized_median', 'strain_gradient', 'strain_measures']
+__all__: list[str] = ['BSplineImage', 'MatchSettings', 'PropagationSettings', 'RefineOutcome', 'RefineSettings', 'RefineShape', 'Status', 'StrainMeasure', 'Subpixel', 'csm_at_points', 'csm_surface', 'fill_lost', 'gaussian_smooth', 'grid_grey_levels', 'interpolate_displacement', 'match_grid', 'match_points', 'match_propagate', 'refine_points', 'replace_anomalous_rms', 'replace_normalized_median', 'strain_gradient', 'strain_measures']
 class Status:
     """
     Per-point status codes (optistrain/status.hpp).
@@ -449,6 +449,10 @@ class BSplineImage:
     @property
     def width(self) -> int:
         ...
+def csm_at_points(ref: numpy.typing.NDArray[numpy.float32], cur: numpy.typing.NDArray[numpy.float32], centres: numpy.typing.NDArray[numpy.float64], displacements: numpy.typing.NDArray[numpy.int32], active: typing.Any, settings: MatchSettings) -> tuple:
+    """
+    The CSM of each block at one integer displacement (n, 2) int32, no search; returns (score (n,), status (n,)): ok, low_score (score <= settings.min_score), outside or low_texture.
+    """
 def csm_surface(ref: numpy.typing.NDArray[numpy.float32], cur: numpy.typing.NDArray[numpy.float32], x0: typing.SupportsInt | typing.SupportsIndex, y0: typing.SupportsInt | typing.SupportsIndex, block: typing.SupportsInt | typing.SupportsIndex, dx_min: typing.SupportsInt | typing.SupportsIndex, dx_max: typing.SupportsInt | typing.SupportsIndex, dy_min: typing.SupportsInt | typing.SupportsIndex, dy_max: typing.SupportsInt | typing.SupportsIndex, k: typing.SupportsFloat | typing.SupportsIndex, min_std: typing.SupportsFloat | typing.SupportsIndex) -> tuple:
     """
     CSM of the block with top-left (x0, y0) for each candidate; returns (values [dy, dx], window, status).

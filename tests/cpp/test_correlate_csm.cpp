@@ -6,12 +6,15 @@
 #include <cstddef>
 #include <initializer_list>
 #include <random>
+#include <utility>
+#include <cstdint>
 #include <vector>
 
 #include "direct_csm.hpp"
 #include "optistrain/image_view.hpp"
 #include "optistrain/match/correlate.hpp"
 #include "optistrain/match/csm.hpp"
+#include "optistrain/match/csm_at.hpp"
 #include "optistrain/status.hpp"
 
 namespace {
@@ -502,4 +505,121 @@ TEST(CsmSurface, NeighbourhoodHotPixelAndStatuses) {
         EXPECT_NE(s.values()[i], clean[i]) << "candidate " << i;
     }
   }
+}
+
+// ---------------------------------------------------------------------------------------------
+// csm_at / csm_at_points (one candidate, no search)
+
+// Against the double-precision definition to 1e-6 (the sums are double; the final division, as in
+// every CSM here, is float: csm_from_sums) for block sides with and
+// without an 8-column remainder, candidates at and off the true shift, k with and without the NMSE
+// term, a gain/offset map, and 16-bit grey levels on a pedestal (30000-30200, cur 29000 higher);
+// against CsmSurface::search's value of the same candidate to 2e-5 (its float correlation is within
+// 1e-5 of the definition: CsmSurface.PrecisionAt64PxBlocksAnd16BitGreyLevels).
+TEST(CsmAt, MatchesDirectDefinitionAndSearch) {
+  const Pair p(110, 100, 37);
+  std::vector<float> ped_ref(p.ref), ped_cur(p.cur);
+  for (float& v : ped_ref) v = std::round(30000.0f + 200.0f * v / 255.0f);
+  for (float& v : ped_cur) v = std::round(59000.0f + 200.0f * v / 340.0f);
+  struct Images { ImageView ref, cur; };
+  const Images sets[] = {{p.ref_view(), p.cur_view()},
+                         {ImageView(ped_ref.data(), p.w, p.h), ImageView(ped_cur.data(), p.w, p.h)}};
+  CsmSurface surface;
+  for (const Images& im : sets)
+    for (int n : {3, 8, 15, 16, 33, 64})
+      for (double k : {0.0, 0.2})
+        for (double gain : {1.0, 0.9}) {
+          const double offset = gain == 1.0 ? 0.0 : 7.0;
+          const int x0 = 20, y0 = 16;
+          ASSERT_EQ(surface.set_block(im.ref, x0, y0, n, 0.0), Status::ok);
+          ASSERT_EQ(surface.search(im.cur, x0, y0, Window{-4, 4, -4, 4}, k, gain, offset), Status::ok);
+          for (auto [dx, dy] : {std::pair{3, -2}, std::pair{0, 0}, std::pair{-4, 4}, std::pair{2, -1}}) {
+            SCOPED_TRACE(testing::Message() << "n=" << n << " k=" << k << " gain=" << gain << " d=(" << dx << ", " << dy << ")");
+            double v = -9.0;
+            ASSERT_EQ(optistrain::match::csm_at(im.ref, im.cur, x0, y0, n, dx, dy, k, 0.0, gain, offset, &v), Status::ok);
+            EXPECT_NEAR(v, direct_csm(im.ref, im.cur, x0, y0, n, dx, dy, k, gain, offset), 1e-6);
+            EXPECT_NEAR(v, surface.at(dx, dy), 2e-5);
+          }
+        }
+}
+
+// Statuses: a block that leaves either image is outside (also for displacements far beyond any
+// image), a constant reference block low_texture, a constant candidate scores 0; both images times
+// a power of two give the same values bit for bit.
+TEST(CsmAt, StatusesAndScaleFree) {
+  const Pair p(64, 64, 41);
+  double v = 0.0;
+  EXPECT_EQ(optistrain::match::csm_at(p.ref_view(), p.cur_view(), 50, 10, 16, 0, 0, 0.2, 0.0, 1.0, 0.0, &v), Status::outside);
+  EXPECT_EQ(optistrain::match::csm_at(p.ref_view(), p.cur_view(), 10, 10, 16, 40, 0, 0.2, 0.0, 1.0, 0.0, &v), Status::outside);
+  EXPECT_EQ(optistrain::match::csm_at(p.ref_view(), p.cur_view(), 10, 10, 16, INT64_MAX / 2, 0, 0.2, 0.0, 1.0, 0.0, &v),
+            Status::outside);
+  std::vector<float> flat(p.ref.size(), 17.0f);
+  EXPECT_EQ(optistrain::match::csm_at(ImageView(flat.data(), 64, 64), p.cur_view(), 10, 10, 16, 0, 0, 0.2, 0.0, 1.0, 0.0, &v),
+            Status::low_texture);
+  ASSERT_EQ(optistrain::match::csm_at(p.ref_view(), ImageView(flat.data(), 64, 64), 10, 10, 16, 0, 0, 0.2, 0.0, 1.0, 0.0, &v),
+            Status::ok);
+  EXPECT_EQ(v, 0.0);
+  double plain = 0.0;
+  ASSERT_EQ(optistrain::match::csm_at(p.ref_view(), p.cur_view(), 20, 20, 16, 3, -2, 0.2, 0.0, 1.0, 0.0, &plain), Status::ok);
+  EXPECT_GT(plain, 0.5);
+  for (double factor : {0x1p-100, 0x1p90}) {
+    std::vector<float> ref(p.ref), cur(p.cur);
+    for (float& x : ref) x = static_cast<float>(x * factor);
+    for (float& x : cur) x = static_cast<float>(x * factor);
+    ASSERT_EQ(optistrain::match::csm_at(ImageView(ref.data(), 64, 64), ImageView(cur.data(), 64, 64), 20, 20, 16, 3, -2, 0.2,
+                                        0.0, 1.0, 0.0, &v),
+              Status::ok);
+    EXPECT_EQ(v, plain) << "factor " << factor;
+  }
+}
+
+// csm_at_points: csm_at per point, low_score at or below min_score, inactive points outside, the same
+// results bit for bit with 1 and 3 threads.
+TEST(CsmAt, PointsStatusesAndThreads) {
+  const Pair p(96, 96, 43);
+  const int n = 16;
+  std::vector<double> centres;
+  std::vector<int> d;
+  for (int y = 4; y + n <= 92; y += 8)
+    for (int x = 4; x + n <= 92; x += 8) {
+      centres.push_back(x + 0.5 * (n - 1)), centres.push_back(y + 0.5 * (n - 1));
+      const bool right = (x / 8 + y / 8) % 3 != 0;  // the true shift or a wrong one
+      d.push_back(right ? 3 : -5), d.push_back(right ? -2 : 6);
+    }
+  const std::size_t count = centres.size() / 2;
+  std::vector<std::uint8_t> active(count, 1);
+  active[5] = 0;
+  optistrain::match::Settings s;
+  s.block = n, s.min_score = 0.5, s.k = 0.2;
+  std::vector<double> score1(count), score3(count);
+  std::vector<std::uint8_t> status1(count), status3(count);
+  s.threads = 1;
+  optistrain::match::csm_at_points(p.ref_view(), p.cur_view(), centres.data(), d.data(), active.data(), count, s,
+                                   score1.data(), status1.data());
+  s.threads = 3;
+  optistrain::match::csm_at_points(p.ref_view(), p.cur_view(), centres.data(), d.data(), active.data(), count, s,
+                                   score3.data(), status3.data());
+  EXPECT_EQ(score1, score3);
+  EXPECT_EQ(status1, status3);
+  int ok = 0, low = 0;
+  for (std::size_t i = 0; i < count; ++i) {
+    SCOPED_TRACE(testing::Message() << "point " << i);
+    if (i == 5) {
+      EXPECT_EQ(status1[i], std::uint8_t(Status::outside));
+      continue;
+    }
+    const int x0 = static_cast<int>(centres[2 * i] - 0.5 * (n - 1)), y0 = static_cast<int>(centres[2 * i + 1] - 0.5 * (n - 1));
+    double v = 0.0;
+    const Status st = optistrain::match::csm_at(p.ref_view(), p.cur_view(), x0, y0, n, d[2 * i], d[2 * i + 1], 0.2, 0.0, 1.0,
+                                                0.0, &v);
+    if (st != Status::ok) {
+      EXPECT_EQ(status1[i], std::uint8_t(st));
+      continue;
+    }
+    EXPECT_EQ(score1[i], v);
+    EXPECT_EQ(status1[i], std::uint8_t(v > 0.5 ? Status::ok : Status::low_score));
+    ok += v > 0.5, low += v <= 0.5;
+  }
+  EXPECT_GT(ok, 10);
+  EXPECT_GT(low, 10);
 }

@@ -17,6 +17,7 @@
 
 #include "clones.hpp"
 #include "match/grey_scale.hpp"
+#include "match/csm_sums.hpp"
 #include "match/neighbourhood_sums.hpp"
 #include "optistrain/match/correlate.hpp"
 
@@ -51,6 +52,16 @@ void csm_from_sums(const double* x, const double* s1, const double* q1, std::siz
     out[i] = usable ? csm : 0.0;
   }
 }
+
+}  // namespace
+
+double csm_from_candidate_sums(double x, double s1, double q1, double M, double e, double s_tt, double n, double k) {
+  double value;
+  csm_from_sums(&x, &s1, &q1, 1, M, 0.0, e, s_tt, n, k, &value);
+  return value;
+}
+
+namespace {
 
 // The median of `count` values (reordered).
 double median(double* v, int count) {

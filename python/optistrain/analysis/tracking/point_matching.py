@@ -171,9 +171,8 @@ def _from_start(base_image: np.ndarray, image: np.ndarray, spline: core.BSplineI
     if request.search_centres is not None:
         converged &= (np.abs(d - request.search_centres[idx]) <= match_settings.search).all(axis=1)
     # The score a search would report: the CSM at the integer peak, here the one nearest the result
-    # (a one-candidate search, whose peak is on its window's edge by construction).
+    # (the core's csm_at_points: that candidate alone, ok where it is a valid peak value).
     nearest = np.ascontiguousarray(np.rint(d), dtype=np.int32)
-    _, score, peak = core.match_points(base_image, image, centres, nearest, converged.astype(np.uint8),
-                                       struct_copy(match_settings, search=0))
-    kept = converged & (peak == int(Status.search_edge))
+    score, peak = core.csm_at_points(base_image, image, centres, nearest, converged.astype(np.uint8), match_settings)
+    kept = converged & (peak == int(Status.ok))
     return (idx[kept], d[kept], score[kept], gradient[kept]), seconds
