@@ -20,6 +20,7 @@
 #include "match/csm_sums.hpp"
 #include "match/neighbourhood_sums.hpp"
 #include "optistrain/match/correlate.hpp"
+#include "vectors.hpp"
 
 namespace optistrain::match {
 namespace {
@@ -208,9 +209,8 @@ struct BlockStats {
 // of scratch) and then across them: a fixed order, never changed by the thread count. The
 // template is written twice: rows of n floats (`tmpl`) and rows of `padded_len` floats, zero
 // beyond n (`padded`, for the nine-shift kernel).
-#pragma GCC diagnostic ignored "-Wpsabi"  // vectors never cross a non-inlined call boundary
-typedef float v8f __attribute__((vector_size(32)));
-typedef double v8d __attribute__((vector_size(64)));
+using vectors::v8d;
+using vectors::v8f;
 
 OPTISTRAIN_CLONES
 BlockStats block_template(const float* block, std::ptrdiff_t stride, int n, double min_std, float* tmpl, float* padded,
@@ -226,11 +226,7 @@ BlockStats block_template(const float* block, std::ptrdiff_t stride, int n, doub
   // col[c] = sum over the rows of f(row[c], r, c) (a double), in row order for each column. Four
   // groups of 8 columns at a time where there are four (independent sums: their additions overlap).
   auto column_sums = [&](auto f_vec, auto f_one) {
-    auto at = [&](int r, int c) {
-      v8f v;
-      std::memcpy(&v, block + r * stride + c, sizeof v);
-      return __builtin_convertvector(v, v8d);
-    };
+    auto at = [&](int r, int c) { return vectors::load8_as_double(block + r * stride + c); };
     int c = 0;
     for (; c + 32 <= whole; c += 32) {
       v8d acc[4] = {};

@@ -8,7 +8,6 @@
 #include <omp.h>
 
 #include <cmath>
-#include <cstring>
 #include <vector>
 
 #include "clones.hpp"
@@ -16,6 +15,7 @@
 #include "match/grey_scale.hpp"
 #include "optistrain/match/match_points.hpp"
 #include "threads.hpp"
+#include "vectors.hpp"
 
 namespace optistrain::match {
 
@@ -25,21 +25,9 @@ struct Sums {
   double a = 0.0, aa = 0.0, ab = 0.0, b = 0.0, bb = 0.0;
 };
 
-#pragma GCC diagnostic ignored "-Wpsabi"  // vectors never cross a non-inlined call boundary
-typedef float v8f __attribute__((vector_size(32)));
-typedef double v8d __attribute__((vector_size(64)));
-
-inline v8d load8(const float* p) {
-  v8f v;
-  std::memcpy(&v, p, sizeof v);
-  return __builtin_convertvector(v, v8d);
-}
-
-inline double lane_sum(v8d v) {
-  double l[8];
-  std::memcpy(l, &v, sizeof l);
-  return ((l[0] + l[4]) + (l[2] + l[6])) + ((l[1] + l[5]) + (l[3] + l[7]));
-}
+using vectors::lane_sum;
+using vectors::load8_as_double;
+using vectors::v8d;
 
 // The five sums over the n x n blocks at `a` and `b` (rows `as`, `bs` apart), a' = a - c0 and
 // b' = gain b + shift: 8 columns at a time in 8 lanes, the rest one by one, in a fixed order.
@@ -52,7 +40,7 @@ Sums block_sums(const float* a, std::ptrdiff_t as, const float* b, std::ptrdiff_
   for (int r = 0; r < n; ++r) {
     const float *ar = a + r * as, *br = b + r * bs;
     for (int c = 0; c < whole; c += 8) {
-      const v8d x = load8(ar + c) - c0, y = load8(br + c) * gain + shift;
+      const v8d x = load8_as_double(ar + c) - c0, y = load8_as_double(br + c) * gain + shift;
       sa += x, saa += x * x, sab += x * y, sb += y, sbb += y * y;
     }
     for (int c = whole; c < n; ++c) {

@@ -4,7 +4,6 @@
 #include <omp.h>
 
 #include <cmath>
-#include <cstring>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -13,6 +12,7 @@
 #include "clones.hpp"
 #include "optistrain/match/subpixel.hpp"
 #include "threads.hpp"
+#include "vectors.hpp"
 
 namespace optistrain::match {
 
@@ -53,16 +53,10 @@ void keys_weights(double t, float w[4]) {
 // Vectorised per CPU (AVX-512/AVX2 clones); this file is compiled with -ffp-contract=off, so every
 // clone rounds each product and sum as the baseline code does: the same samples, bit for bit,
 // whichever clone runs.
-#pragma GCC diagnostic ignored "-Wpsabi"  // vectors never cross a non-inlined call boundary
-typedef float v16 __attribute__((vector_size(64)));
+using vectors::load16;
+using vectors::store16;
+using v16 = vectors::v16f;
 constexpr int kLanes = 16;
-
-inline v16 load16(const float* p) {
-  v16 v;
-  std::memcpy(&v, p, sizeof v);
-  return v;
-}
-inline void store16(float* p, v16 v) { std::memcpy(p, &v, sizeof v); }
 
 inline int resample_row_length(int m) { return (m + kLanes - 1) / kLanes * kLanes; }
 

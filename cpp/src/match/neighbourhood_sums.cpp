@@ -6,42 +6,19 @@
 #include <cstring>
 
 #include "clones.hpp"
+#include "vectors.hpp"
 
 namespace optistrain::match::detail {
 namespace {
 
-#pragma GCC diagnostic ignored "-Wpsabi"  // vectors never cross a non-inlined call boundary
-typedef float v16 __attribute__((vector_size(64)));
-static_assert(sizeof(v16) == kNeighbourhoodLanes * sizeof(float), "one vector per lane group");
-
-typedef float v8f __attribute__((vector_size(32)));
-typedef double v8d __attribute__((vector_size(64)));
-
-// 8 floats from p, widened to double (exact).
-inline v8d load8(const float* p) {
-  v8f v;
-  std::memcpy(&v, p, sizeof v);
-  return __builtin_convertvector(v, v8d);
-}
-inline v8d load8(const double* p) {
-  v8d v;
-  std::memcpy(&v, p, sizeof v);
-  return v;
-}
-inline void store8(double* p, v8d v) { std::memcpy(p, &v, sizeof v); }
-
-inline v16 load(const float* p) {
-  v16 v;
-  std::memcpy(&v, p, sizeof v);  // unaligned load
-  return v;
-}
-
-// The sum of the 8 doubles of `part`, pairwise (4 + 4, 2 + 2, 1 + 1): a fixed order.
-inline double pairwise8(double part[8]) {
-  for (int w = 4; w >= 1; w /= 2)
-    for (int l = 0; l < w; ++l) part[l] += part[l + w];
-  return part[0];
-}
+using vectors::lane_sum;
+using vectors::load16;
+using vectors::load8;
+using vectors::load8_as_double;
+using vectors::store8;
+using vectors::v16f;
+using vectors::v8d;
+static_assert(sizeof(v16f) == kNeighbourhoodLanes * sizeof(float), "one vector per lane group");
 
 }  // namespace
 
@@ -49,16 +26,16 @@ OPTISTRAIN_CLONES
 void correlate_neighbourhood(const float* t, std::ptrdiff_t t_stride, int n, const float* b,
                              std::ptrdiff_t b_stride, double x[9]) {
   const int groups = (n + kNeighbourhoodLanes - 1) / kNeighbourhoodLanes;
-  v16 acc[3][3] = {};
+  v16f acc[3][3] = {};
   for (int g = 0; g < groups; ++g) {
     const int c = g * kNeighbourhoodLanes;
     for (int y = 0; y < n + 2; ++y) {
       const float* row = b + y * b_stride + c;
-      const v16 a0 = load(row), a1 = load(row + 1), a2 = load(row + 2);
+      const v16f a0 = load16(row), a1 = load16(row + 1), a2 = load16(row + 2);
       for (int dy = 0; dy < 3; ++dy) {
         const int j = y - dy;
         if (j < 0 || j >= n) continue;
-        const v16 tv = load(t + j * t_stride + c);
+        const v16f tv = load16(t + j * t_stride + c);
         acc[dy][0] += tv * a0, acc[dy][1] += tv * a1, acc[dy][2] += tv * a2;
       }
     }
@@ -84,11 +61,11 @@ void box_sums_neighbourhood(const float* b, std::ptrdiff_t b_stride, int n, doub
   for (int c = 0; c < cols; c += 8) {
     v8d ms = {}, mq = {};
     for (int y = 2; y < n; ++y) {
-      const v8d v = load8(b + y * b_stride + c);
+      const v8d v = load8_as_double(b + y * b_stride + c);
       ms += v, mq += v * v;
     }
-    const v8d r0 = load8(b + c), r1 = load8(b + b_stride + c);
-    const v8d rn = load8(b + n * b_stride + c), rn1 = load8(b + (n + 1) * b_stride + c);
+    const v8d r0 = load8_as_double(b + c), r1 = load8_as_double(b + b_stride + c);
+    const v8d rn = load8_as_double(b + n * b_stride + c), rn1 = load8_as_double(b + (n + 1) * b_stride + c);
     // In row order: dy = 0 adds its rows before the shared ones, 2 after, 1 one on each side.
     store8(col[0][0] + c, (r0 + r1) + ms), store8(col[1][0] + c, (r0 * r0 + r1 * r1) + mq);
     store8(col[0][1] + c, (r1 + ms) + rn), store8(col[1][1] + c, (r1 * r1 + mq) + rn * rn);
@@ -103,9 +80,7 @@ void box_sums_neighbourhood(const float* b, std::ptrdiff_t b_stride, int n, doub
       v[0] = v[1] = v[n] = v[n + 1] = 0.0;
       v8d sum = {};
       for (int c = 0; c < cols; c += 8) sum += load8(v + c);
-      double part[8];
-      std::memcpy(part, &sum, sizeof part);
-      const double mid = pairwise8(part);
+      const double mid = lane_sum(sum);
       double* out = k == 0 ? s : q;
       out[3 * dy + 0] = (v0 + v1) + mid;
       out[3 * dy + 1] = (v1 + mid) + vn;
