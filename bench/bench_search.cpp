@@ -9,7 +9,7 @@
 //   BM_MatchGridStep   the same against the grid step (issue 15's dense mode): block 16, search
 //                      +-16, the two image-shift iterations (match()'s defaults), steps 16 .. 1;
 //                      counter cpu_us_per_point (thread CPU time per block).
-//   BM_MatchPropagate  match::match_propagate on one thread (strategy="propagate"): a 512 x 512 and a
+//   BM_MatchPropagate  match::match_propagate (strategy="propagate") on 1 and 2 threads: a 512 x 512 and a
 //                      2048 x 2048 speckle pair (in cache / not) translated by (5.3, -2.7) px, block 32, step 16, search +-16,
 //                      match()'s defaults (two image-shift steps, min_score 0.5); counter
 //                      cpu_us_per_point.
@@ -237,11 +237,11 @@ std::vector<float> speckle(int side, double ux, double uy) {
 
 // Seeded propagation over a whole grid, one thread; reported per grid, with the CPU time per point.
 void BM_MatchPropagate(benchmark::State& state) {
-  const int kSide = static_cast<int>(state.range(0)), n = 32, step = 16;
+  const int kSide = static_cast<int>(state.range(0)), n = 32, step = 16, threads = static_cast<int>(state.range(1));
   const auto ref_px = speckle(kSide, 0.0, 0.0), cur_px = speckle(kSide, 5.3, -2.7);
   const ImageView ref(ref_px.data(), kSide, kSide), cur(cur_px.data(), kSide, kSide);
   match::Settings settings;
-  settings.block = n, settings.search = 16, settings.threads = 1, settings.shift_iterations = 2;
+  settings.block = n, settings.search = 16, settings.threads = threads, settings.shift_iterations = 2;
   settings.min_score = 0.5, settings.min_std = 0.77;
   const int rows = (kSide - n) / step + 1, cols = rows;
   const std::size_t count = static_cast<std::size_t>(rows) * cols;
@@ -262,13 +262,20 @@ void BM_MatchPropagate(benchmark::State& state) {
   }
   state.SetItemsProcessed(state.iterations() * static_cast<std::int64_t>(count));
   state.counters["points"] = static_cast<double>(count);
+  // The calling thread's CPU time: with 2 threads, half the work (read the wall time there).
   state.counters["cpu_us_per_point"] = 1e6 * clock.cpu_seconds() / (static_cast<double>(count) * state.iterations());
 }
 
 BENCHMARK(BM_CrossCorrelate)->ArgNames({"block", "search"})->ArgsProduct({{16, 32, 64}, {8, 16}});
 BENCHMARK(BM_CsmEvaluate)->ArgNames({"block", "search"})->ArgsProduct({{16, 32, 64}, {8, 16}});
 BENCHMARK(BM_MatchGrid)->ArgNames({"block", "search"})->ArgsProduct({{16, 32}, {8}})->Unit(benchmark::kMillisecond);
-BENCHMARK(BM_MatchPropagate)->ArgName("side")->Arg(512)->Arg(2048)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_MatchPropagate)
+    ->ArgNames({"side", "threads"})
+    ->Args({512, 1})
+    ->Args({2048, 1})
+    ->Args({2048, 2})
+    ->UseRealTime()
+    ->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_MatchGridStep)->ArgName("step")->Arg(16)->Arg(8)->Arg(4)->Arg(2)->Arg(1)->Unit(benchmark::kMillisecond);
 
 std::string describe_peak() {

@@ -20,7 +20,8 @@
    time per frame and the median per-frame split of ``Track.timing["frames"]`` (read, match,
    refine, post-processing, write).
 4. Memory (``--sections memory``): VmRSS and VmHWM after frames 10 and 200 of a 200-frame run on a
-   folder of files that repeat 3 rendered frames (CSM: 2048 x 2048, IC-GN: 1024 x 1024).
+   folder of files that repeat 3 rendered frames (CSM: 2048 x 2048, IC-GN: 1024 x 1024; with
+   ``--memory-24mpx`` both on 6000 x 4000 frames, in a section of its own).
 
 Run ``python bench/bench_track.py [--quick] [--sections drift,speed,pipeline,memory]``; results go to
 bench/results/track.md (a run of some sections replaces only those sections there).
@@ -182,19 +183,25 @@ def pipeline(folder: Path, frames: int, repeats: int) -> list[str]:
     return lines
 
 
-def memory(folder: Path, frames: int) -> list[str]:
-    """VmRSS / VmHWM after frames 10 and `frames` of a long run (files repeating 3 rendered frames):
-    CSM on 2048 x 2048 frames, IC-GN on 1024 x 1024 ones (its frames take longer)."""
+MEMORY_CASES = (((2048, 2048), None), ((1024, 1024), "icgn"))
+MEMORY_CASES_24MPX = (((4000, 6000), None), ((4000, 6000), "icgn"))
+
+
+def memory(folder: Path, frames: int, cases=MEMORY_CASES) -> list[str]:
+    """VmRSS / VmHWM after frames 10 and `frames` of a long run (files repeating 3 rendered frames)
+    for each (shape, refine) of `cases`: by default CSM on 2048 x 2048 frames, IC-GN on 1024 x 1024
+    ones (its frames take longer); MEMORY_CASES_24MPX: both on 6000 x 4000 frames."""
     lines = [f"Run {time.strftime('%Y-%m-%d %H:%M')}: {frames} frames (a folder of files repeating 3 rendered frames, rigid shifts 0 1 2 1 0 ... px), "
              "default settings, results to HDF5, read-ahead on; memory of the whole process (MiB), the peak "
              "(VmHWM) reset before each run (`/proc/self/clear_refs`). Load before: " f"`{uptime()}`.", "",
              "| frame | refine | points | VmRSS after frame 10 | after frame {0} | growth | VmHWM after frame 10 | "
              "after frame {0} | growth | s/frame |".format(frames), "|---|---|---|---|---|---|---|---|---|---|"]
-    for shape, refine in (((2048, 2048), None), ((1024, 1024), "icgn")):
+    for shape, refine in cases:
         distinct = [folder / f"distinct_{shape[0]}_{k}.tif" for k in range(3)]
-        for path, frame in zip(distinct, rendered_frames(shape, [0, 1, 2], seed=7)):
-            tifffile.imwrite(path, frame)
-        seq = folder / f"long_{shape[0]}"
+        if not distinct[0].exists():  # rendered once per shape
+            for path, frame in zip(distinct, rendered_frames(shape, [0, 1, 2], seed=7)):
+                tifffile.imwrite(path, frame)
+        seq = folder / f"long_{shape[0]}_{refine}"
         seq.mkdir(exist_ok=True)
         for k in range(frames):  # shifts 0 1 2 1 0 1 2 1 ...: small frame-to-frame motion
             os.symlink(distinct[(0, 1, 2, 1)[k % 4]], seq / f"frame_{k:05d}.tif")
@@ -238,6 +245,8 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=12, help="frames of the 24 Mpx pipeline runs")
     parser.add_argument("--repeats", type=int, default=2, help="runs of each pipeline case")
     parser.add_argument("--long", type=int, default=200, help="frames of the memory run")
+    parser.add_argument("--memory-24mpx", action="store_true",
+                        help="the memory section on 6000 x 4000 frames (CSM and IC-GN) instead of 2048^2 / 1024^2")
     args = parser.parse_args()
     chosen = set(args.sections.split(","))
     if args.no_speed:
@@ -259,8 +268,9 @@ def main() -> None:
             lines += pipeline(Path(tmp), max(3, args.frames // scale), max(1, args.repeats // scale))
     if "memory" in chosen:
         with tempfile.TemporaryDirectory() as tmp:
-            lines += ["## Memory over a long run", ""]
-            lines += memory(Path(tmp), max(20, args.long // scale))
+            lines += ["## Memory over a long run" + (" at 24 Mpx" if args.memory_24mpx else ""), ""]
+            lines += memory(Path(tmp), max(20, args.long // scale),
+                            MEMORY_CASES_24MPX if args.memory_24mpx else MEMORY_CASES)
     if "speed" in chosen:
         lines += ["## Speed (block 32, step 16, search ±4, update auto, 8-bit TIFF stack -> HDF5)", "",
                   "| frame | points | frames | frames/s | read / match / post / write (s) | VmRSS MiB (frame 1 -> last) | "
@@ -272,7 +282,8 @@ def main() -> None:
     text = "\n".join(lines) + "\n"
     if not args.quick:
         path = Path(__file__).with_name("results").joinpath("track.md")
-        path.write_text(merged(path, text, partial=chosen != {"drift", "speed", "pipeline", "memory"}))
+        partial = chosen != {"drift", "speed", "pipeline", "memory"} or args.memory_24mpx
+        path.write_text(merged(path, text, partial=partial))
     print(text)
 
 

@@ -29,6 +29,10 @@ target_link_libraries(optistrain_core PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX)
 # them or select on a float comparison (csm_from_sums); neither reorders any arithmetic, so results are
 # unchanged bit for bit.
 target_compile_options(optistrain_core PRIVATE -Wall -Wextra -fno-math-errno -fno-trapping-math)
+# GCC notes that 64-byte vector arguments changed ABI in GCC 4.6 wherever a helper taking one is not
+# inlined (the -O0 sanitizer build); they never cross this library's interface, and the note cannot
+# be silenced by a pragma for inline functions in a header (cpp/src/vectors.hpp).
+target_compile_options(optistrain_core PRIVATE -Wno-psabi)
 # The image-shift resampling runs in AVX clones but rounds as the baseline code does (no fused
 # multiply-adds), so vectorising it changed no sample: the results stayed those of before, bit for bit.
 set_source_files_properties(src/match/match_points.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)

@@ -6,8 +6,6 @@
 
 #include <cstring>
 
-#pragma GCC diagnostic ignored "-Wpsabi"  // vectors never cross a non-inlined call boundary
-
 namespace optistrain::vectors {
 
 typedef float v8f __attribute__((vector_size(32)));
