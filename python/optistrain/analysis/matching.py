@@ -21,7 +21,7 @@ from .grid import block_grid, default_block, inside_roi
 from .images import as_pair, as_roi, brightness_map, float32_scale, prefilter as gaussian_prefilter
 from .masks import blocks_touching, mask_of, match_margin, prepare_mask, usable_pixels
 from .noise import AUTO_PREFILTER, AUTO_SMOOTH, noise_estimate
-from .recovery import retry_from_neighbours, retry_smaller, smaller_block
+from .recovery import icgn_attempt, retry_from_neighbours, retry_smaller, smaller_block
 from .shape_choice import raise_order_where_structured
 from .refinement import refine_icgn, refine_struct_for, warn_if_refinement_struggles
 
@@ -234,8 +234,8 @@ def _match(ref, cur, s: Settings, *, roi, search_centres, calibration, client, t
         capture = capture_radius(texture_frequency(ref, noise.sigma))
         far_seeds = far_seed_fraction(seeds, u, (iterations > 0) & (status == int(core.Status.ok)), capture)
         if s.refine.refine_retry:
-            retry_from_neighbours(ref, spline, centres, u, status, grad, iterations, zncc, grid_shape, rs,
-                                  refine_points=in_tiles)
+            retry_from_neighbours(u, status, grad, grid_shape, icgn_attempt(ref, spline, centres, rs, in_tiles),
+                                  dict(iterations=iterations, zncc=zncc))
         if s.refine.shape == "auto":
             raise_order_where_structured(ref, spline, centres, u, status, grad, iterations, zncc, rs, grid_shape,
                                          m.prefilter, refine_points=in_tiles)
@@ -243,8 +243,9 @@ def _match(ref, cur, s: Settings, *, roi, search_centres, calibration, client, t
         if s.refine.refine_retry and small is not None:   # after the shape choice: it refines full-size subsets
             srs = refine_struct_for(s.refine, small, threads)
             srs.min_std = min_std
-            recovered_small = int(retry_smaller(ref, spline, centres, u, status, grad, iterations, zncc, grid_shape,
-                                                srs, refine_points=in_tiles).sum())
+            recovered_small = int(retry_smaller(u, status, grad, grid_shape,
+                                                icgn_attempt(ref, spline, centres, srs, in_tiles),
+                                                dict(iterations=iterations, zncc=zncc)).sum())
         extra = dict(gradient=grad, iterations=iterations, zncc=zncc)
         if m.prefilter == 0 and warn:
             warn_if_refinement_struggles(iterations, status)

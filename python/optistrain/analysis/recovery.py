@@ -16,17 +16,24 @@ more often lies on one side of the boundary, seeded from each valid 8-neighbour'
 the converged try with the highest ZNCC (>= ``min_zncc``) is kept. On MPI-Sintel alley_1 it recovers
 43 of the 90 refused points, at a median endpoint error of 0.20 px (their full-size CSM estimates:
 2.5 px).
+
+What a try is depends on the caller, so that one logic serves both: an *attempt* refines the points
+of a mask from given seeds and says which were accepted. :func:`match` uses :func:`icgn_attempt`
+(``core.refine_points``, or a cluster's tiles); a sequence's frame uses the tracker's per-point seam
+(:mod:`optistrain.analysis.tracking.retry`), which also checks the CSM at the result.
 """
 
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 
 import numpy as np
 
 from ..native import core
 
-__all__ = ["MIN_SMALL_BLOCK", "RETRYABLE", "ROUNDS", "retry_from_neighbours", "retry_smaller", "smaller_block"]
+__all__ = ["MIN_SMALL_BLOCK", "RETRYABLE", "ROUNDS", "Attempt", "icgn_attempt", "retry_from_neighbours", "retry_smaller",
+           "smaller_block"]
 
 RETRYABLE = (int(core.Status.low_score), int(core.Status.search_edge), int(core.Status.refine_failed))
 VALID = (int(core.Status.ok), int(core.Status.replaced))
@@ -35,6 +42,13 @@ MIN_NEIGHBOURS = 3
 # The smallest subset side of the half-size try (px): fewer pixels cannot constrain an affine fit
 # against 8-bit noise (below it the try is skipped).
 MIN_SMALL_BLOCK = 9
+
+# attempt(todo, seeds) -> (accepted, params, zncc, extra): `todo` (n,) bool, the points to try;
+# `seeds` (n, 6) their starts (u, v px; ux, uy, vx, vy); `accepted` (n,) bool, the tries that
+# converged and passed the caller's acceptance test; `params` (n, 6) their results; `zncc` (n,)
+# their final ZNCC (which of several tries is kept); `extra`, name -> (n,) array of further
+# per-point results, written into the caller's arrays of those names where a point is recovered.
+Attempt = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, dict]]
 
 
 def smaller_block(block: int) -> int | None:
@@ -60,11 +74,11 @@ def _neighbour_medians(values: np.ndarray, valid: np.ndarray, grid_shape: tuple[
     return med, count
 
 
-def retry_from_neighbours(ref: np.ndarray, spline: core.BSplineImage, centres: np.ndarray, u: np.ndarray,
-                          status: np.ndarray, gradient: np.ndarray, iterations: np.ndarray, zncc: np.ndarray,
-                          grid_shape: tuple[int, int], settings: core.RefineSettings, rounds: int = ROUNDS,
-                          refine_points=None) -> int:
-    """Retry the refused points from their valid neighbours' solution, in place (module docstring).
+def icgn_attempt(ref: np.ndarray, spline: core.BSplineImage, centres: np.ndarray, settings: core.RefineSettings,
+                 refine_points=None) -> Attempt:
+    """The attempt of an image pair: IC-GN of the `todo` points from their seeds, accepted where it
+    converged (ZNCC >= ``min_zncc`` included: the core's own test); extra results ``iterations``
+    and ``zncc``.
 
     Parameters
     ----------
@@ -73,15 +87,54 @@ def retry_from_neighbours(ref: np.ndarray, spline: core.BSplineImage, centres: n
     spline : core.BSplineImage
         The current image's B-spline coefficients.
     centres : (n, 2) float64
-        Subset centres, px, row-major on `grid_shape`.
-    u, status, gradient, iterations, zncc
-        The match's arrays ((n, 2) px, (n,) uint8, (n, 2, 2), (n,) int32, (n,) float64), updated
-        where a point is recovered.
-    grid_shape : (rows, cols)
+        Subset centres, px.
     settings : core.RefineSettings
+        IC-GN settings (their block: the subset side tried).
     refine_points : callable, optional
         What refines (the arguments and results of ``core.refine_points``, the default), e.g. a
         cluster's :func:`~optistrain.analysis.distributed.pair_refine.refine_in_tiles`.
+    """
+    centres = np.ascontiguousarray(centres, np.float64)
+
+    def attempt(todo: np.ndarray, seeds: np.ndarray):
+        full = np.zeros((len(centres), 12))
+        full[todo, :6] = seeds[todo]
+        params, its, rho, outcome = (refine_points or core.refine_points)(ref, spline, centres, full,
+                                                                          todo.astype(np.uint8), settings)
+        accepted = todo & (outcome == int(core.RefineOutcome.converged))
+        return accepted, params[:, :6], rho, {"iterations": its, "zncc": rho}
+    return attempt
+
+
+def _write(done: np.ndarray, params: np.ndarray, extra: dict, u: np.ndarray, status: np.ndarray,
+           gradient: np.ndarray, results: dict | None) -> None:
+    """The recovered points' results into the caller's arrays; their status ``ok``."""
+    u[done] = params[done, :2]
+    gradient[done] = params[done, 2:6].reshape(-1, 2, 2)
+    for name, target in (results or {}).items():
+        target[done] = extra[name][done]
+    status[done] = int(core.Status.ok)
+
+
+def retry_from_neighbours(u: np.ndarray, status: np.ndarray, gradient: np.ndarray, grid_shape: tuple[int, int],
+                          attempt: Attempt, results: dict | None = None, rounds: int = ROUNDS) -> int:
+    """Retry the refused points from their valid neighbours' solution, in place (module docstring).
+
+    Parameters
+    ----------
+    u : (n, 2) float64
+        Displacements, px, of points row-major on `grid_shape`; updated where a point is recovered.
+    status : (n,) uint8
+        Their statuses (valid: ok, replaced; retried: :data:`RETRYABLE`); ``ok`` where recovered.
+    gradient : (n, 2, 2) float64
+        Their displacement gradients; updated where recovered.
+    grid_shape : (rows, cols)
+    attempt : Attempt
+        What tries the points (e.g. :func:`icgn_attempt`).
+    results : dict, optional
+        Name -> (n,) array of further results, set from the attempt's `extra` where recovered.
+    rounds : int
+        Rounds at most (each seeds from the points the previous one recovered).
 
     Returns
     -------
@@ -96,30 +149,24 @@ def retry_from_neighbours(ref: np.ndarray, spline: core.BSplineImage, centres: n
         todo = np.isin(status, RETRYABLE) & (count >= MIN_NEIGHBOURS)
         if not todo.any():
             break
-        seeds = np.zeros((len(centres), 12))
-        seeds[todo, :6] = seed[todo]
-        params, its, rho, outcome = (refine_points or core.refine_points)(
-            ref, spline, np.ascontiguousarray(centres, np.float64), seeds, todo.astype(np.uint8), settings)
-        done = todo & (outcome == int(core.RefineOutcome.converged))
+        seeds = np.where(todo[:, None], seed, 0.0)
+        accepted, params, _, extra = attempt(todo, seeds)
+        done = todo & accepted
         if not done.any():
             break
-        u[done] = params[done, :2]
-        gradient[done] = params[done, 2:6].reshape(-1, 2, 2)
-        iterations[done], zncc[done] = its[done], rho[done]
-        status[done] = int(core.Status.ok)
+        _write(done, params, extra, u, status, gradient, results)
         recovered += int(done.sum())
     return recovered
 
 
-def retry_smaller(ref: np.ndarray, spline: core.BSplineImage, centres: np.ndarray, u: np.ndarray, status: np.ndarray,
-                  gradient: np.ndarray, iterations: np.ndarray, zncc: np.ndarray, grid_shape: tuple[int, int],
-                  small: core.RefineSettings, refine_points=None) -> np.ndarray:
+def retry_smaller(u: np.ndarray, status: np.ndarray, gradient: np.ndarray, grid_shape: tuple[int, int],
+                  attempt: Attempt, results: dict | None = None) -> np.ndarray:
     """Third try of the points still refused, with half-size subsets (module docstring), in place.
 
-    Parameters are those of :func:`retry_from_neighbours`, but `small` is the IC-GN settings with the
-    smaller block (:func:`smaller_block`). Each refused point with valid 8-neighbours is refined
-    once from each neighbour's displacement and gradient; the converged result of highest ZNCC is
-    kept (status ``ok``).
+    Parameters are those of :func:`retry_from_neighbours`, but `attempt` tries the smaller block
+    (:func:`smaller_block`). Each refused point with valid 8-neighbours is tried once from each
+    neighbour's displacement and gradient; the accepted result of highest ZNCC is kept (status
+    ``ok``).
 
     Returns
     -------
@@ -127,13 +174,14 @@ def retry_smaller(ref: np.ndarray, spline: core.BSplineImage, centres: np.ndarra
         The points recovered.
     """
     rows, cols = grid_shape
+    n = len(u)
     valid = np.isin(status, VALID)
     refused = np.isin(status, RETRYABLE)
     state = np.concatenate([u, gradient.reshape(-1, 4)], axis=1)
-    best_rho = np.full(len(centres), -np.inf)
-    best = np.zeros((len(centres), 6))
-    best_its = np.zeros(len(centres), np.int32)
-    index = np.arange(len(centres))
+    best_rho = np.full(n, -np.inf)
+    best = np.zeros((n, 6))
+    best_extra: dict = {}
+    index = np.arange(n)
     r0, c0 = index // cols, index % cols
     for dy in (-1, 0, 1):
         for dx in (-1, 0, 1):
@@ -145,15 +193,13 @@ def retry_smaller(ref: np.ndarray, spline: core.BSplineImage, centres: np.ndarra
             todo = refused & inside & valid[neighbour]
             if not todo.any():
                 continue
-            seeds = np.zeros((len(centres), 12))
-            seeds[todo, :6] = state[neighbour[todo]]
-            params, its, rho, outcome = (refine_points or core.refine_points)(
-                ref, spline, np.ascontiguousarray(centres, np.float64), seeds, todo.astype(np.uint8), small)
-            better = todo & (outcome == int(core.RefineOutcome.converged)) & (rho > best_rho)
-            best_rho[better], best[better], best_its[better] = rho[better], params[better, :6], its[better]
+            seeds = np.where(todo[:, None], state[neighbour], 0.0)
+            accepted, params, rho, extra = attempt(todo, seeds)
+            better = todo & accepted & (rho > best_rho)
+            best_rho[better], best[better] = rho[better], params[better]
+            for name, values in extra.items():
+                best_extra.setdefault(name, np.zeros_like(values))[better] = values[better]
     done = np.isfinite(best_rho)
-    u[done] = best[done, :2]
-    gradient[done] = best[done, 2:6].reshape(-1, 2, 2)
-    iterations[done], zncc[done] = best_its[done], best_rho[done]
-    status[done] = int(core.Status.ok)
+    if done.any():
+        _write(done, best, best_extra, u, status, gradient, results)
     return done

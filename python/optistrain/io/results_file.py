@@ -491,8 +491,8 @@ def read_attr(path, name: str):
 # were computed with: a stored run without the key is resumable when the key has this value now.
 _ADDED_SETTINGS = {"prefilter": 0.0, "strategy": "full"}
 # The same for settings stored only where they apply (icgn_start: with IC-GN, or in the CSM mode
-# with image-shift steps).
-_ADDED_WHERE_STORED = {"icgn_start": "search"}
+# with image-shift steps; refine_retry: with IC-GN).
+_ADDED_WHERE_STORED = {"icgn_start": "search", "refine_retry": False}
 
 
 def check_resumable(previous, settings: dict, source: str, length: int | None) -> None:

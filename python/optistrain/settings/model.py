@@ -120,9 +120,10 @@ class RefineSettings:
                              minimum=-1.0, maximum=1.0)
     refine_retry: bool = option(True, "second IC-GN try for the points refused (low_score, search_edge, "
                                 "refine_failed), started from the median of their valid neighbours' solution, then "
-                                "for those still refused a third with half-size subsets from each valid neighbour's "
-                                "solution (motion boundaries); kept where it converges (match only; "
-                                "optistrain.analysis.recovery)", "bool")
+                                "in match() for those still refused a third with half-size subsets from each valid "
+                                "neighbour's solution (motion boundaries); kept where it converges (and in track(), "
+                                "with 4x the iteration cap, where the CSM there passes min_score; "
+                                "optistrain.analysis.recovery, optistrain.analysis.tracking.retry)", "bool")
 
 
 @dataclass(frozen=True)

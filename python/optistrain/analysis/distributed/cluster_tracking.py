@@ -187,7 +187,7 @@ def _part(request: PointRequest, part: slice) -> PointRequest:
     cut = lambda a: None if a is None else a[part]  # noqa: E731
     return PointRequest(request.centres[part], cut(request.search_centres), cut(request.active),
                         cut(request.seed_gradient), block=request.block, normalize=request.normalize, roi=None,
-                        start=cut(request.start))
+                        start=cut(request.start), only_start=request.only_start)
 
 
 def _joined(results: list[PointResult]) -> PointResult:
@@ -195,4 +195,4 @@ def _joined(results: list[PointResult]) -> PointResult:
     join = lambda name: (None if getattr(results[0], name) is None  # noqa: E731
                          else np.concatenate([getattr(r, name) for r in results]))
     return PointResult(join("d"), join("score"), join("status"), join("gradient"), join("refined"),
-                       started=sum(r.started for r in results))
+                       started=sum(r.started for r in results), zncc=join("zncc"))

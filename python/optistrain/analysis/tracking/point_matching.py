@@ -15,6 +15,10 @@ settings' ``max_shift``, 1 px), the result lies within the search window around 
 and the CSM at the nearest integer displacement is a valid peak value (it is the point's score,
 as after a search). Every other such point goes through the search and IC-GN as if it had no
 start, so a start never loses a point that the search would have found.
+
+With ``PointRequest.only_start`` the points are tried from their starts only (the recovery of
+refused points, :mod:`optistrain.analysis.tracking.retry`): the same IC-GN and CSM test, without a
+search window to stay in, and nothing else; a point not kept is ``refine_failed``.
 """
 
 from __future__ import annotations
@@ -59,6 +63,9 @@ class PointRequest:
         The sub-pixel displacement (px) a point starts from, without the integer CSM search: with
         IC-GN, IC-GN starts there directly; without, the core's image-shift steps do. NaN rows (or
         None: all) take the search.
+    only_start : bool
+        Try the points from `start` only (IC-GN needed; module docstring): no search, no window to
+        stay in; rows with a NaN start, or not `active`, are not measured.
     """
 
     centres: np.ndarray
@@ -70,6 +77,7 @@ class PointRequest:
     normalize: bool = False
     roi: np.ndarray | None = None
     start: np.ndarray | None = None
+    only_start: bool = False
 
 
 @dataclass
@@ -77,7 +85,8 @@ class PointResult:
     """Per-point results: displacement since the base (px), CSM score, status, and with IC-GN the
     gradient since the base and whether each point converged; `refine_seconds`: the wall time of
     the IC-GN part (0 without it; where it was measured, e.g. not a cluster's joined tiles);
-    `started`: how many points kept the result from their ``start`` (no search)."""
+    `started`: how many points kept the result from their ``start`` (no search); `zncc`: with
+    ``only_start``, each point's final IC-GN ZNCC (0 where not tried)."""
 
     d: np.ndarray
     score: np.ndarray
@@ -86,6 +95,7 @@ class PointResult:
     refined: np.ndarray | None = None
     refine_seconds: float = 0.0
     started: int = 0
+    zncc: np.ndarray | None = None
 
 
 def measure_points(base_image: np.ndarray, image: np.ndarray, request: PointRequest,
@@ -101,6 +111,8 @@ def measure_points(base_image: np.ndarray, image: np.ndarray, request: PointRequ
     if request.normalize:
         gain, offset = brightness_map(base_image, image, request.roi)
         match_settings = struct_copy(match_settings, gain=gain, offset=offset)
+    if request.only_start:
+        return _only_start(base_image, image, spline, request, match_settings, refine_settings)
     hit = None
     if request.frame_mask is not None:  # a candidate block could hold masked pixels: no measurement
         around = request.centres if request.search_centres is None else request.centres + request.search_centres
@@ -121,8 +133,8 @@ def measure_points(base_image: np.ndarray, image: np.ndarray, request: PointRequ
             clock = time.perf_counter()
             spline = core.BSplineImage(image, refine_settings.threads)
             refine_seconds += time.perf_counter() - clock
-        direct, direct_seconds = _from_start(base_image, image, spline, request, np.flatnonzero(started),
-                                             match_settings, refine_settings)
+        direct, direct_seconds, _ = _from_start(base_image, image, spline, request, np.flatnonzero(started),
+                                                match_settings, refine_settings)
         refine_seconds += direct_seconds
         kept, d_kept, score_kept, gradient_kept = direct
         started[:] = False
@@ -157,15 +169,16 @@ def measure_points(base_image: np.ndarray, image: np.ndarray, request: PointRequ
 def _from_start(base_image: np.ndarray, image: np.ndarray, spline: core.BSplineImage, request: PointRequest,
                 idx: np.ndarray, match_settings: core.MatchSettings, refine_settings: core.RefineSettings):
     """IC-GN of the points `idx` from ``request.start``; returns ((kept indices, their displacements
-    (px), CSM scores, gradients), the IC-GN wall seconds). Kept: converged, within ``search`` px of
-    the search centre in each component, and the CSM at the nearest integer displacement a valid
+    (px), CSM scores, gradients), the IC-GN wall seconds, the final ZNCC of each of `idx`). Kept:
+    converged, within ``search`` px of the search centre in each component (where
+    ``request.search_centres`` is given), and the CSM at the nearest integer displacement a valid
     peak value (not low_score, outside or low_texture)."""
     centres = np.ascontiguousarray(request.centres[idx])
     d = np.array(request.start[idx], dtype=np.float64)
     status = np.full(len(idx), int(Status.ok), np.uint8)
     seed = None if request.seed_gradient is None else request.seed_gradient[idx]
     clock = time.perf_counter()
-    gradient, _, _, _ = refine_icgn(base_image, spline, centres, d, status, refine_settings, gradient=seed)
+    gradient, _, zncc, _ = refine_icgn(base_image, spline, centres, d, status, refine_settings, gradient=seed)
     seconds = time.perf_counter() - clock
     converged = status == int(Status.ok)
     if request.search_centres is not None:
@@ -176,4 +189,61 @@ def _from_start(base_image: np.ndarray, image: np.ndarray, spline: core.BSplineI
     _, score, peak = core.match_points(base_image, image, centres, nearest, converged.astype(np.uint8),
                                        struct_copy(match_settings, search=0))
     kept = converged & (peak == int(Status.search_edge))
-    return (idx[kept], d[kept], score[kept], gradient[kept]), seconds
+    return (idx[kept], d[kept], score[kept], gradient[kept]), seconds, zncc
+
+
+def _only_start(base_image: np.ndarray, image: np.ndarray, spline: core.BSplineImage | None, request: PointRequest,
+                match_settings: core.MatchSettings, refine_settings: core.RefineSettings) -> PointResult:
+    """``request.only_start``: every active point with a start tried by :func:`_from_start` with no
+    search window (a point whose block at its start, with the fit margin, touches a masked pixel of
+    the frame is not tried: ``outside``); the others ``refine_failed`` at their start."""
+    if refine_settings is None:
+        raise ValueError("PointRequest.only_start needs IC-GN settings (it tries IC-GN from the starts)")
+    n = len(request.centres)
+    start = np.asarray(request.start, dtype=np.float64)
+    tried = np.isfinite(start).all(axis=1)
+    d = np.where(tried[:, None], start, 0.0)
+    if request.active is not None:
+        tried &= request.active.astype(bool)
+    status = np.full(n, int(Status.refine_failed), np.uint8)
+    if request.frame_mask is not None:
+        hit = tried & blocks_touching(request.frame_mask, request.centres + np.rint(d), request.block,
+                                      match_margin(match_settings.fit_window))
+        status[hit], tried = int(Status.outside), tried & ~hit
+    if tried.any():
+        tried &= ~_cannot_score(base_image, image, request.centres, d, tried, match_settings, refine_settings)
+    score = np.zeros(n)
+    gradient = np.zeros((n, 2, 2)) if request.seed_gradient is None else np.array(request.seed_gradient, np.float64)
+    zncc = np.zeros(n)
+    idx = np.flatnonzero(tried)
+    seconds = 0.0
+    if idx.size:
+        if spline is None:
+            clock = time.perf_counter()
+            spline = core.BSplineImage(image, refine_settings.threads)
+            seconds += time.perf_counter() - clock
+        unbounded = PointRequest(request.centres, None, None, request.seed_gradient, start=d)
+        (kept, d_kept, score_kept, gradient_kept), direct_seconds, rho = _from_start(
+            base_image, image, spline, unbounded, idx, match_settings, refine_settings)
+        seconds += direct_seconds
+        zncc[idx] = rho
+        d[kept], score[kept], status[kept], gradient[kept] = d_kept, score_kept, int(Status.ok), gradient_kept
+    return PointResult(d, score, status, gradient, status == int(Status.ok), seconds, 0, zncc)
+
+
+def _cannot_score(base_image: np.ndarray, image: np.ndarray, centres: np.ndarray, start: np.ndarray, tried: np.ndarray,
+                  match_settings: core.MatchSettings, refine_settings: core.RefineSettings) -> np.ndarray:
+    """(n,) bool: tried points whose IC-GN result could not pass :func:`_from_start`'s CSM test,
+    known before IC-GN runs. IC-GN accepts no result farther than ``max_shift`` px from its start,
+    so the result's nearest integer displacement lies within ``floor(max_shift) + 1`` px of the
+    start's (each rounding moves by 0.5 px at most); where the CSM peak over that window is
+    ``low_score`` (or the block ``low_texture``), so is the CSM there. Skipping those points
+    (on a specimen's background, most of those tried) changes no result and saves their IC-GN."""
+    reach = refine_settings.max_shift
+    if not np.isfinite(reach) or reach > 8:   # no useful bound: try them all
+        return np.zeros(len(centres), bool)
+    window = int(np.floor(reach)) + 1
+    nearest = np.ascontiguousarray(np.rint(start), dtype=np.int32)
+    _, _, peak = core.match_points(base_image, image, np.ascontiguousarray(centres), nearest, tried.astype(np.uint8),
+                                   struct_copy(match_settings, search=window))
+    return tried & np.isin(peak, (int(Status.low_score), int(Status.low_texture)))

@@ -78,14 +78,16 @@ def track_settings(settings: Settings | None, overrides: dict, where: str = "tra
 
     `resumed`: the settings stored in a results file being resumed. A resumed run must continue as
     it began, so ``refine = "auto"`` takes the stored run's mode (runs begun before ``track()``
-    refined by default) and ``icgn_start``, unless given as a keyword, the stored start (``"search"``
-    for runs stored before the option existed)."""
+    refined by default), and ``icgn_start`` and ``refine_retry``, unless given as keywords, the
+    stored values (``"search"`` and False for runs stored before sequences had them)."""
     s = with_overrides(settings, overrides, TRACK_SECTIONS, where, TRACK_EXTRA)
     if resumed is not None:
         if s.refine.refine == "auto" and "refine" in resumed:
             s = s.replace(refine=resumed["refine"])
         if "icgn_start" not in overrides:
             s = s.replace(icgn_start=resumed.get("icgn_start", "search"))
+        if "refine_retry" not in overrides:
+            s = s.replace(refine_retry=resumed.get("refine_retry", False))
     if s.match.strategy != "full":
         raise ValueError('strategy="propagate" is for image pairs; tracking searches around each point\'s '
                          'prediction (strategy="full")')
@@ -106,6 +108,8 @@ def run_record(s: Settings, shape: tuple[int, int], roi: bool, scale: float | No
         record["max_search"] = t.max_search
     if s.refine.refine == "icgn" or uses_csm_start(s):
         record["icgn_start"] = t.icgn_start
+    if s.refine.refine == "icgn":
+        record["refine_retry"] = s.refine.refine_retry
     return record
 
 
@@ -340,6 +344,7 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     def build(complete: bool) -> Track:
         timing["researched"] = tracker.researched
         timing["started"] = tracker.started
+        timing["recovered"] = tracker.recovered
         timing["read_wait"] = 0.0 if reader is None else reader.waited
         timing["frames"] = np.frombuffer(frame_seconds, dtype=np.float64).reshape(-1, len(FRAME_SPLIT)).copy()
         if writer is not None:
@@ -490,7 +495,7 @@ FRAME_SPLIT = ("read", "match", "refine", "post", "write")
 def new_timing() -> dict:
     """Track.timing before the first frame (its keys are documented on :class:`~optistrain.Track`)."""
     return {"read": 0.0, "read_wait": 0.0, "match": 0.0, "refine": 0.0, "post": 0.0, "write": 0.0, "researched": 0,
-            "started": 0, "frames": np.zeros((0, len(FRAME_SPLIT)))}
+            "started": 0, "recovered": 0, "frames": np.zeros((0, len(FRAME_SPLIT)))}
 
 
 def _stored_run(out) -> Track:

@@ -24,6 +24,7 @@ from ..matching import default_min_std
 from .fill import fill_lost, gradient_correction, grid_gradient, lattice
 from .point_matching import PointRequest, measure_points
 from .research import research
+from .retry import retry_refused
 
 __all__ = ["Tracker", "TrackerState"]
 
@@ -81,8 +82,10 @@ class Tracker:
         self.fraction_gradient = fraction_gradient
         self.active_u8 = None if active.all() else active.astype(np.uint8)
         self.state: TrackerState | None = None
+        self._spline = None  # (image, its core.BSplineImage): the frame being matched, locally
         self.researched = 0  # points measured again by the re-search of lost points, all frames
         self.started = 0     # points that kept the match from their predicted start (no search), all frames
+        self.recovered = 0   # refused points recovered by the IC-GN retries (refine_retry), all frames
         # Wall seconds of the last frame: CSM matching (with the re-search), IC-GN, and the rest of
         # step() (outliers, smoothing, filling, fraction, gradients, base decision, a new base's
         # texture threshold). On a cluster "match" is the wait for the tiles, IC-GN included.
@@ -126,9 +129,19 @@ class Tracker:
         return zero, score, status, False, self.state.base_gradient
 
     def _measure(self, base_image, image, request, settings, refine):
-        """``self.measure``, its time added to ``seconds`` (its IC-GN part under "refine")."""
+        """``self.measure``, its time added to ``seconds`` (its IC-GN part under "refine"). Locally,
+        the calls of one frame share its B-spline coefficients (made at the first call that refines:
+        the first pass, the re-search and the retries all refine against the same image)."""
         clock = time.perf_counter()
-        result = self.measure(base_image, image, request, settings, refine)
+        if self.measure is measure_points and refine is not None:
+            if self._spline is None or self._spline[0] is not image:
+                self._spline = (image, core.BSplineImage(image, refine.threads))
+            made = time.perf_counter() - clock
+            self.seconds["refine"] += made
+            clock += made
+            result = measure_points(base_image, image, request, settings, refine, spline=self._spline[1])
+        else:
+            result = self.measure(base_image, image, request, settings, refine)
         self.seconds["match"] += time.perf_counter() - clock - result.refine_seconds
         self.seconds["refine"] += result.refine_seconds
         return result
@@ -139,7 +152,9 @@ class Tracker:
         refinement). ``seconds`` then holds the frame's time split."""
         clock = time.perf_counter()
         self.seconds = {"match": 0.0, "refine": 0.0, "post": 0.0}
+        self._spline = None
         out = self._step(t, image, mask)
+        self._spline = None
         self.seconds["post"] = time.perf_counter() - clock - self.seconds["match"] - self.seconds["refine"]
         return out
 
@@ -166,6 +181,9 @@ class Tracker:
             self.researched += research(self._measure, st.base_image, image, request, result, s, self.refine,
                                         grid_shape=self.grid_shape, d_pred=d_pred, mode=self.s.track.research,
                                         max_search=self.s.track.max_search, widen=is_valid(st.status_prev))
+        if self.refine is not None and self.s.refine.refine_retry:
+            self.recovered += retry_refused(self._measure, st.base_image, image, request, result, s, self.refine,
+                                            self.grid_shape)
         d, score, status, grad_b, refined = result.d, result.score, result.status, result.gradient, result.refined
         if m.outliers is not None:
             replace_outliers_arrays(d, status, self.grid_shape, m.outliers, factor=m.outlier_factor,
