@@ -181,6 +181,19 @@ def test_track_of_masked_frames_on_cluster_is_bitwise_local(client):
         same_track(local, optistrain.track(masked, client=client, tiles=3, **opts))
 
 
+def test_track_retry_of_refused_points_on_cluster_is_bitwise_local(client):
+    """Dark, noisy frames where IC-GN refuses a quarter of the points: the retries from the
+    neighbours' solution (optistrain.analysis.tracking.retry) run in the tiles, with the local result."""
+    shape = (160, 192)
+    fields = [synthetic.uniaxial(0.002 * k, 0.3, center=CENTRE, translation=(0.35 * k, -0.25 * k)) for k in range(6)]
+    dark = list(synthetic.sequence(shape, fields, noise=3.0, contrast=20.0, background=30.0, seed=11))
+    opts = dict(block=32, step=16, search=4, progress=False)
+    local = optistrain.track(dark, **opts)
+    remote = optistrain.track(dark, client=client, tiles=3, **opts)
+    same_track(local, remote)
+    assert remote.timing["recovered"] == local.timing["recovered"] > 0
+
+
 # -- one large pair: tiles of the point grid, each with crops of the images -----------------------
 
 def test_match_on_cluster_is_bitwise_local(client):

@@ -153,8 +153,8 @@ def textured_valid_fraction(t, in_view: bool = True) -> float:
 def test_mudic_default_tracks_what_a_wide_search_tracks(mudic, mode):
     _, runs = mudic
     frac = {name: textured_valid_fraction(runs[mode + name]) for name in ("default", "search 16", "search 4")}
-    # measured, CSM / IC-GN: default 0.3932 / 0.3670, search 16 0.3930 / 0.3672, search 4 without
-    # re-search 0.188 / 0.164 (the rest of the textured points is the smooth background beside the
+    # measured, CSM / IC-GN: default 0.3944 / 0.3781, search 16 0.3930 / 0.3781, search 4 without
+    # re-search 0.188 / 0.166 (the rest of the textured points is the smooth background beside the
     # specimen, low_score in every run, and the neck, where the blocks decorrelate)
     assert frac["default"] >= (0.995 if mode == "" else 1.0) * frac["search 16"]
     assert frac["search 4"] < 0.6 * frac["search 16"]
@@ -163,6 +163,17 @@ def test_mudic_default_tracks_what_a_wide_search_tracks(mudic, mode):
     assert (textured_valid_fraction(runs[mode + "default"], False)
             >= 0.98 * textured_valid_fraction(runs[mode + "search 16"], False))
     assert runs[mode + "default"].timing["researched"] > 0
+
+
+def test_mudic_icgn_recovers_refused_points(mudic):
+    """IC-GN's refused points retried from their neighbours' solution (refine_retry,
+    optistrain.analysis.tracking.retry): textured points valid in the last frame 0.341 without the
+    retry, 0.3514 with it (in view 0.367 -> 0.3781; the CSM mode 0.367 and 0.394: what is left is
+    mostly blocks on the smooth background or straddling the specimen's moving edge)."""
+    _, runs = mudic
+    t = runs["default"]
+    assert textured_valid_fraction(t, False) >= 0.345 and textured_valid_fraction(t) >= 0.372
+    assert t.timing["recovered"] > 0 and runs["csm default"].timing["recovered"] == 0
 
 
 def test_mudic_strain_has_no_isolated_outliers(mudic):
@@ -187,11 +198,11 @@ def test_mudic_strain_has_no_isolated_outliers(mudic):
         return np.percentile(np.abs(e.exx[e.valid]), 99), np.percentile(np.abs(e.eyy[e.valid]), 99)
 
     exx, eyy = p99(runs["default"], 0.5)
-    assert exx <= lateral and eyy <= axial  # measured 0.091 and 0.198 (IC-GN)
+    assert exx <= lateral and eyy <= axial  # measured 0.090 and 0.197 (IC-GN)
     exx, eyy = p99(runs["csm default"], 0.5)
-    assert exx <= lateral and eyy <= axial  # measured 0.105 and 0.353
+    assert exx <= lateral and eyy <= axial  # measured 0.106 and 0.347
     # IC-GN refuses the wrong matches of the narrow search (they are lost, not outliers): measured
-    # 0.098 and 0.215 without the support rule
+    # 0.095 and 0.214 without the support rule
     exx4, eyy4 = p99(runs["search 4"], 0.0)
     assert exx4 <= lateral and eyy4 <= axial
     assert p99(runs["csm search 4"], 0.0)[1] > axial  # measured 0.65 (max 7.6)

@@ -153,8 +153,9 @@ def test_dic_challenge_sample1():
 
 def test_dic_challenge_sample2():
     t, errors = _translation_series(shared_data("dicc1_sample02"), "trs2_b8_*.tif")
-    assert len(t) == 21 and max(errors) <= 0.2   # dark, low contrast: CSM ~0.6
-    assert t.valid[-1].mean() > 0.8
+    assert len(t) == 21 and max(errors) <= 0.2   # dark, low contrast: CSM ~0.6; measured 0.1925 (IC-GN)
+    # measured 0.900 (0.818 without the retry of refused points, refine_retry=False)
+    assert t.valid[-1].mean() > 0.88
 
 
 def test_dic_challenge_sample15_eulerian_truth():
