@@ -7,7 +7,8 @@ start than the point's own CSM peak (noise or decorrelation moved the peak): IC-
 from the component-wise median of the valid 8-neighbours' displacement and gradient. A point is
 recovered (status ``ok``) only if that IC-GN converges with ZNCC >= ``min_zncc``, the core's own
 acceptance test; the others keep their status and values. Recovered points seed their neighbours
-in the next round (at most ``ROUNDS`` rounds), so a refused patch is recovered from its rim inwards.
+in the next round (at most ``ROUNDS`` rounds), so a refused patch is recovered from its rim inwards;
+a round tries only the points whose seed changed (the same seed would fail again).
 
 Where the field is not continuous across the subset -- a motion boundary, an occlusion's edge -- no
 displacement of the whole subset matches, and the neighbours' median mixes the two motions. The
@@ -57,20 +58,27 @@ def smaller_block(block: int) -> int | None:
     return half if half >= MIN_SMALL_BLOCK else None
 
 
-def _neighbour_medians(values: np.ndarray, valid: np.ndarray, grid_shape: tuple[int, int]):
-    """Component-wise median of the valid 8-neighbours of every grid point, and their count.
+def _neighbour_medians(values: np.ndarray, valid: np.ndarray, grid_shape: tuple[int, int], wanted: np.ndarray):
+    """Component-wise median of the valid 8-neighbours of the `wanted` grid points, and the count
+    of valid 8-neighbours of every point.
 
-    values : (n, k); valid : (n,) bool; points row-major on `grid_shape`."""
+    values : (n, k); valid, wanted : (n,) bool; points row-major on `grid_shape`. Returns the (n, k)
+    medians (NaN where not wanted or no neighbour is valid) and the (n,) counts. The median is taken
+    at the wanted points only: numpy's nanmedian costs ~1 us per all-NaN slice, and most of a
+    large grid's points have no neighbour to take it from."""
     rows, cols = grid_shape
     k = values.shape[1]
     grid = np.full((rows + 2, cols + 2, k), np.nan)
     grid[1:-1, 1:-1] = np.where(valid[:, None], values, np.nan).reshape(rows, cols, k)
-    stack = np.stack([grid[1 + dy:rows + 1 + dy, 1 + dx:cols + 1 + dx]
+    stack = np.stack([grid[1 + dy:rows + 1 + dy, 1 + dx:cols + 1 + dx].reshape(-1, k)
                       for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)])
-    count = np.sum(np.isfinite(stack[..., 0]), axis=0).reshape(-1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN neighbourhoods: `count` says so
-        med = np.nanmedian(stack, axis=0).reshape(-1, k)
+    count = np.sum(np.isfinite(stack[..., 0]), axis=0)
+    med = np.full((rows * cols, k), np.nan)
+    at = np.flatnonzero(wanted & (count > 0))
+    if at.size:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN components: `count` says so
+            med[at] = np.nanmedian(stack[:, at], axis=0)
     return med, count
 
 
@@ -142,15 +150,19 @@ def retry_from_neighbours(u: np.ndarray, status: np.ndarray, gradient: np.ndarra
         Points recovered.
     """
     recovered = 0
+    tried = np.full((len(u), 6), np.nan)   # the seed each point was last tried from
     for _ in range(rounds):
         valid = np.isin(status, VALID)
         state = np.concatenate([u, gradient.reshape(-1, 4)], axis=1)
-        seed, count = _neighbour_medians(state, valid, grid_shape)
-        todo = np.isin(status, RETRYABLE) & (count >= MIN_NEIGHBOURS)
+        retryable = np.isin(status, RETRYABLE)
+        seed, count = _neighbour_medians(state, valid, grid_shape, retryable)
+        # a point tried from the same seed before would fail again (the try depends on it alone)
+        todo = retryable & (count >= MIN_NEIGHBOURS) & np.any(seed != tried, axis=1)
         if not todo.any():
             break
         seeds = np.where(todo[:, None], seed, 0.0)
         accepted, params, _, extra = attempt(todo, seeds)
+        tried[todo] = seeds[todo]
         done = todo & accepted
         if not done.any():
             break
