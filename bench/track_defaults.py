@@ -16,7 +16,8 @@ Issue 15 asks that the defaults of ``match`` and ``track`` be decided from measu
   specimen's true strain is far below it).
 
 CPU seconds per frame (``time.process_time``) are given for the cost; the run uses ``--threads``
-(default 1) so that other jobs on a shared machine disturb it less.
+(default 1) so that other jobs on a shared machine disturb it less. The row without the retry of
+refused points (``refine_retry=False``: IC-GN as before sequences had it) gives its gain and cost.
 
 Run ``python bench/track_defaults.py [--threads N] [--quick]``; results go to
 ``bench/results/track_defaults.md`` (not with ``--quick``).
@@ -45,6 +46,7 @@ CONFIGS = [("CSM fits (refine none)", {"refine": None}),
            ("IC-GN affine, smooth 0.5, icgn_start search", {"refine": "icgn", "smooth": 0.5, "icgn_start": "search"}),
            ("IC-GN affine, smooth 0.5", {"refine": "icgn", "smooth": 0.5}),
            ("IC-GN affine, smooth 0", {"refine": "icgn", "smooth": 0.0}),
+           ("IC-GN, no retry of refused points", {"refine": "icgn", "refine_retry": False}),
            ("default", {})]
 
 

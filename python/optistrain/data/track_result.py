@@ -74,7 +74,8 @@ class Track:
         over its rounds and the frames of this process; 0 when nothing was lost); ``"started"``: the
         number of points matched from the prediction (IC-GN, or the CSM's image-shift steps) that
         kept that result without a search (``icgn_start = "prediction"``; summed over the frames of
-        this process).
+        this process); ``"recovered"``: the number of refused points the IC-GN retry recovered
+        (``refine_retry``, :mod:`optistrain.analysis.tracking.retry`; summed likewise).
     gradient : (T, n, 2, 2) float64 or None
         With ``refine="icgn"``: the total displacement gradient since frame 0,
         ``[[dux/dX, dux/dY], [duy/dX, duy/dY]]`` with respect to frame-0 positions (dimensionless),

@@ -220,7 +220,10 @@ def track(frames, settings: Settings | None = None, *, roi=None, calibration=Non
     "prediction"`` (the default) a point refined in the previous frame against the same base skips
     the CSM search: IC-GN starts from its predicted sub-pixel displacement, and only where that
     fails (or leaves the search window) is the point searched as above; ``Track.timing["started"]``
-    counts the points kept from their start. Each subset's shape is
+    counts the points kept from their start. Points still refused after the re-search get a
+    second IC-GN try from their valid neighbours' solution (``refine_retry``, as in
+    :func:`~optistrain.match`; :mod:`optistrain.analysis.tracking.retry`), counted by
+    ``Track.timing["recovered"]``. Each subset's shape is
     seeded with the previous frame's gradient since the same base (from the stored total
     gradients, so a resumed run is identical). After a base update the subsets are square in the
     new base again, at the points' current positions, so the strain since the base stays small
