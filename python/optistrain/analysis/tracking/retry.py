@@ -9,10 +9,11 @@ inwards. Each try goes through the tracker's per-point seam (``Tracker.measure``
 point's result depends on its own seed only: tiles give the local result bit for bit, and the
 thread count changes nothing.
 
-The try has :data:`RETRY_ITERATIONS` times the IC-GN iteration cap: on the muDIC tension frames
-two thirds of the points refused where the CSM mode keeps them stop at the cap of 50 with a ZNCC of
-0.95-0.98 (slow convergence, not a wrong match); on DIC Challenge Sample 2 (dark, noisy) the points
-recovered so are within 0.18 px of the truth (median; the others: 0.135 px). A pair does not get the
+The try has :data:`RETRY_ITERATIONS` times the IC-GN iteration cap: on the muDIC tension frames,
+of the 150 textured points the CSM mode keeps and IC-GN lost, 100 were first lost as
+``refine_failed``, 66 of them stopped at the cap of 50 iterations with a ZNCC of 0.95-0.98
+(quartiles; slow convergence, not a wrong match); on DIC Challenge Sample 2 (dark, noisy) the
+points recovered so are within 0.18 px of the truth (median; the others: 0.135 px). A pair does not get the
 larger cap (Sintel alley_1: 5 more points at +0.015 px mean endpoint error). Nor does a sequence
 get the pair's half-size try: on Sample 2's noisy frames, without the prefilter a pair chooses for
 them, 16 px subsets recovered points at 0.19 px median and 0.43 px 90th-percentile error and
