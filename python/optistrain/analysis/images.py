@@ -142,30 +142,39 @@ def prepare_frame(frame, calibration, prefilter_sigma: float, name: str = "frame
     return prefilter(as_image(frame, name), prefilter_sigma)
 
 
-def brightness_map(ref: np.ndarray, cur: np.ndarray, roi: np.ndarray | None = None) -> tuple[float, float]:
+def brightness_map(ref: np.ndarray, cur: np.ndarray, roi: np.ndarray | None = None,
+                   ref_statistics: tuple[float, float] | None = None) -> tuple[float, float]:
     """Linear grey-level map ``b -> gain * b + offset`` that gives `cur` the mean and standard
     deviation of `ref` (over `roi` when given).
 
     A global lighting change (gain and offset) between the two images leaves R unchanged but
     shifts and reshapes the NMSE term of the CSM, which biases the sub-pixel peak; the core
     applies this map as it reads blocks, so the brightness-change case is as accurate as the
-    plain one. A constant `cur` gives the identity.
+    plain one. A constant `cur` gives the identity. `ref_statistics`: ``grey_statistics(ref, roi)``
+    when already known (a sequence's base image serves many frames).
     """
-    # Every 4th pixel of each 4th row: a global mean and std need no more (relative error ~1e-3
-    # for a megapixel image), at 1/16 of the memory traffic.
-    sub = (slice(None, None, 4),) * 2 if ref.size >= 1_000_000 else (slice(None),) * 2
-    if roi is not None and not roi[sub].any():
-        sub = (slice(None),) * 2
-    r = ref[sub] if roi is None else ref[sub][roi[sub]]
-    c = cur[sub] if roi is None else cur[sub][roi[sub]]
-    if r.size == 0:
-        raise ValueError("roi selects no pixel")
-    (r, r_std), (c, c_std) = _without_gross_outliers(r), _without_gross_outliers(c)
-    c_mean = float(c.mean(dtype=np.float64))
+    r_mean, r_std = grey_statistics(ref, roi) if ref_statistics is None else ref_statistics
+    c_mean, c_std = grey_statistics(cur, roi)
     if not c_std > 0:
         return 1.0, 0.0
     gain = r_std / c_std
-    return gain, float(r.mean(dtype=np.float64)) - gain * c_mean
+    return gain, r_mean - gain * c_mean
+
+
+def grey_statistics(img: np.ndarray, roi: np.ndarray | None = None) -> tuple[float, float]:
+    """Mean and standard deviation (float64) of an image's grey levels over `roi` (None: all),
+    without gross outliers (hot or dead pixels; see :func:`_without_gross_outliers`): the two
+    figures :func:`brightness_map` matches."""
+    # Every 4th pixel of each 4th row: a global mean and std need no more (relative error ~1e-3
+    # for a megapixel image), at 1/16 of the memory traffic.
+    sub = (slice(None, None, 4),) * 2 if img.size >= 1_000_000 else (slice(None),) * 2
+    if roi is not None and not roi[sub].any():
+        sub = (slice(None),) * 2
+    x = img[sub] if roi is None else img[sub][roi[sub]]
+    if x.size == 0:
+        raise ValueError("roi selects no pixel")
+    x, std = _without_gross_outliers(x)
+    return float(x.mean(dtype=np.float64)), std
 
 
 def _without_gross_outliers(x: np.ndarray) -> tuple[np.ndarray, float]:

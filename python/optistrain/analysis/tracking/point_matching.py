@@ -100,16 +100,18 @@ class PointResult:
 
 def measure_points(base_image: np.ndarray, image: np.ndarray, request: PointRequest,
                    match_settings: core.MatchSettings, refine_settings: core.RefineSettings | None,
-                   spline: core.BSplineImage | None = None) -> PointResult:
+                   spline: core.BSplineImage | None = None,
+                   grey_map: tuple[float, float] | None = None) -> PointResult:
     """Match every point of `request` against `base_image` in `image` (float32 images), each
     independently of the others.
 
     `match_settings` carries the frame's texture threshold and, without ``request.normalize``,
     its brightness map (gain, offset; with it they are computed here, on a copy); `refine_settings`
-    (None: no IC-GN) its texture threshold. `spline` is `image`'s B-spline when already prepared.
+    (None: no IC-GN) its texture threshold. `spline` is `image`'s B-spline when already prepared,
+    `grey_map` the brightness map of these two images over ``request.roi`` when already computed.
     """
     if request.normalize:
-        gain, offset = brightness_map(base_image, image, request.roi)
+        gain, offset = brightness_map(base_image, image, request.roi) if grey_map is None else grey_map
         match_settings = struct_copy(match_settings, gain=gain, offset=offset)
     if request.only_start:
         return _only_start(base_image, image, spline, request, match_settings, refine_settings)

@@ -19,6 +19,7 @@ from ...data.track_result import Track, frame_quality
 from ...native import core
 from ...settings import Settings
 from ..filters import replace_outliers_arrays, smooth_arrays
+from ..images import brightness_map, grey_statistics
 from ..masks import blocks_touching, match_margin, usable_pixels
 from ..matching import default_min_std
 from .fill import fill_lost, gradient_correction, grid_gradient, lattice
@@ -83,6 +84,8 @@ class Tracker:
         self.active_u8 = None if active.all() else active.astype(np.uint8)
         self.state: TrackerState | None = None
         self._spline = None  # (image, its core.BSplineImage): the frame being matched, locally
+        self._grey_map = None  # ((base, image, roi), their brightness map (gain, offset)), locally
+        self._base_statistics = None  # (base, roi, grey_statistics(base, roi)), locally
         self.researched = 0  # points measured again by the re-search of lost points, all frames
         self.started = 0     # points that kept the match from their predicted start (no search), all frames
         self.recovered = 0   # refused points recovered by the IC-GN retries (refine_retry), all frames
@@ -131,20 +134,38 @@ class Tracker:
     def _measure(self, base_image, image, request, settings, refine):
         """``self.measure``, its time added to ``seconds`` (its IC-GN part under "refine"). Locally,
         the calls of one frame share its B-spline coefficients (made at the first call that refines:
-        the first pass, the re-search and the retries all refine against the same image)."""
+        the first pass, the re-search and the retries all refine against the same image) and its
+        brightness map (the same two images and roi give the same map)."""
         clock = time.perf_counter()
-        if self.measure is measure_points and refine is not None:
-            if self._spline is None or self._spline[0] is not image:
-                self._spline = (image, core.BSplineImage(image, refine.threads))
-            made = time.perf_counter() - clock
-            self.seconds["refine"] += made
-            clock += made
-            result = measure_points(base_image, image, request, settings, refine, spline=self._spline[1])
+        if self.measure is measure_points:
+            spline = None
+            if refine is not None:
+                if self._spline is None or self._spline[0] is not image:
+                    self._spline = (image, core.BSplineImage(image, refine.threads))
+                made = time.perf_counter() - clock
+                self.seconds["refine"] += made
+                clock += made
+                spline = self._spline[1]
+            grey_map = None
+            if request.normalize:
+                grey_map = self._brightness_map(base_image, image, request.roi)
+            result = measure_points(base_image, image, request, settings, refine, spline=spline, grey_map=grey_map)
         else:
             result = self.measure(base_image, image, request, settings, refine)
         self.seconds["match"] += time.perf_counter() - clock - result.refine_seconds
         self.seconds["refine"] += result.refine_seconds
         return result
+
+    def _brightness_map(self, base_image, image, roi) -> tuple[float, float]:
+        """:func:`brightness_map` of a frame against its base, the base's statistics kept while it is
+        the base and the frame's map while it is matched (the same arrays and roi, the same values)."""
+        if self._base_statistics is None or self._base_statistics[0] is not base_image or \
+                self._base_statistics[1] is not roi:
+            self._base_statistics = (base_image, roi, grey_statistics(base_image, roi))
+        if self._grey_map is None or any(a is not b for a, b in zip(self._grey_map[0], (base_image, image, roi))):
+            self._grey_map = ((base_image, image, roi),
+                              brightness_map(base_image, image, roi, ref_statistics=self._base_statistics[2]))
+        return self._grey_map[1]
 
     def step(self, t: int, image: np.ndarray, mask: np.ndarray | None = None):
         """Match frame t (`mask`: its masked pixels, or None); returns (u, score, status, updated,
