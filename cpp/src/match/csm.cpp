@@ -64,6 +64,24 @@ double csm_from_candidate_sums(double x, double s1, double q1, double M, double 
 
 namespace {
 
+// The index of the first largest of `count` >= 1 values, none NaN (the CSM is never NaN): the
+// largest by a lane-wise maximum (exact: a maximum rounds nothing), then the first equal to it.
+// std::max_element's answer, in a third of its time over a search window.
+OPTISTRAIN_CLONES
+std::size_t first_max(const double* v, std::size_t count) {
+  double lanes[8];
+  for (int l = 0; l < 8; ++l) lanes[l] = v[0];
+  std::size_t i = 0;
+  for (; i + 8 <= count; i += 8)
+    for (int l = 0; l < 8; ++l) lanes[l] = v[i + l] > lanes[l] ? v[i + l] : lanes[l];
+  double best = lanes[0];
+  for (int l = 1; l < 8; ++l) best = lanes[l] > best ? lanes[l] : best;
+  for (; i < count; ++i) best = v[i] > best ? v[i] : best;
+  std::size_t at = 0;
+  while (at + 1 < count && !(v[at] == best)) ++at;
+  return at;
+}
+
 // The median of `count` values (reordered).
 double median(double* v, int count) {
   std::nth_element(v, v + count / 2, v + count);
@@ -313,7 +331,6 @@ Status CsmSurface::evaluate(const ImageView& ref, const ImageView& cur, int x0, 
 
 Status CsmSurface::set_block(const ImageView& ref, int x0, int y0, int n, double min_std) {
   window_ = Window{};
-  values_.clear();
   n_ = 0;
   if (n <= 0 || !ref.contains_rect(x0, y0, n, n)) return Status::outside;
 
@@ -332,7 +349,6 @@ Status CsmSurface::set_block(const ImageView& ref, int x0, int y0, int n, double
 
 Status CsmSurface::search_neighbourhood(const ImageView& area, double k, double gain, double offset) {
   window_ = Window{};
-  values_.clear();
   if (n_ <= 0) return Status::low_texture;
   const int n = n_, m = n + 2, row_len = detail::neighbourhood_row_length(n);
   // As search() does for the block at (1, 1): cur's level from the block's own position, the
@@ -358,7 +374,6 @@ Status CsmSurface::search_neighbourhood(const ImageView& area, double k, double 
 Status CsmSurface::search(const ImageView& cur, int x0, int y0, const Window& wanted, double k, double gain,
                           double offset, const RawCorrelation* raw) {
   window_ = Window{};
-  values_.clear();
   if (n_ <= 0) return Status::low_texture;
   const int n = n_;
   const double scale = scale_;
@@ -452,12 +467,16 @@ Status CsmSurface::search(const ImageView& cur, int x0, int y0, const Window& wa
   return Status::ok;
 }
 
+const std::vector<double>& CsmSurface::no_values() {
+  static const std::vector<double> none;
+  return none;
+}
+
 void CsmSurface::argmax(int* dx, int* dy, double* value) const {
-  const auto it = std::max_element(values_.begin(), values_.end());
-  const std::int64_t i = it - values_.begin();
+  const std::int64_t i = first_max(values_.data(), static_cast<std::size_t>(window_.width() * window_.height()));
   *dx = static_cast<int>(window_.dx_min + i % window_.width());
   *dy = static_cast<int>(window_.dy_min + i / window_.width());
-  *value = *it;
+  *value = values_[static_cast<std::size_t>(i)];
 }
 
 }  // namespace optistrain::match

@@ -93,7 +93,9 @@ class CsmSurface {
 
   // The window actually evaluated (after clipping) and its values, row-major [dy][dx].
   const Window& window() const { return window_; }
-  const std::vector<double>& values() const { return values_; }
+  // (Empty while no window is evaluated. The values' storage is kept between calls, so that a
+  // search of the same size fills it without zeroing it first.)
+  const std::vector<double>& values() const { return window_.empty() ? no_values() : values_; }
   double at(std::int64_t dx, std::int64_t dy) const {
     return values_[static_cast<std::size_t>((dy - window_.dy_min) * window_.width() + (dx - window_.dx_min))];
   }
@@ -109,6 +111,7 @@ class CsmSurface {
   std::vector<float> tmpl_, area_, corr_;
   std::vector<float> tmpl_padded_;  // tmpl_ with rows of neighbourhood_row_length(n) floats, zero-padded
   std::vector<double> col_, box_scratch_, box_s_, box_q_, raw_, values_;
+  static const std::vector<double>& no_values();
 };
 
 }  // namespace optistrain::match
