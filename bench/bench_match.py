@@ -129,15 +129,18 @@ def sample_bilinear(flow, points):
     x0 = np.clip(np.floor(x).astype(int), 0, flow.shape[1] - 2)
     y0 = np.clip(np.floor(y).astype(int), 0, flow.shape[0] - 2)
     fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    top = flow[y0, x0] * (1 - fx) + flow[y0, x0 + 1] * fx
-    bottom = flow[y0 + 1, x0] * (1 - fx) + flow[y0 + 1, x0 + 1] * fx
+    # Only the four neighbours of each point are read (and widened to float64): converting the whole
+    # dense flow first cost 25 ms at 2048^2, more than half of DIS ultrafast's own time.
+    at = lambda dy, dx: flow[y0 + dy, x0 + dx].astype(np.float64)  # noqa: E731
+    top = at(0, 0) * (1 - fx) + at(0, 1) * fx
+    bottom = at(1, 0) * (1 - fx) + at(1, 1) * fx
     return top * (1 - fy) + bottom * fy
 
 
 def _flow_estimate(ref, flow):
     """Dense flow (ref -> cur, at ref pixels) sampled at the block centres; every point valid."""
     points, _ = block_grid(ref.shape, BLOCK, STEP)
-    u = sample_bilinear(flow.astype(np.float64), points)
+    u = sample_bilinear(flow, points)
     return Estimate(points, u, np.ones(len(points), dtype=bool))
 
 
@@ -326,6 +329,10 @@ def parse_args(argv=None):
     p.add_argument("--quick", action="store_true",
                    help=f"CI smoke run: {QUICK_SIZE} px images, 1 repeat")
     p.add_argument("--json", type=Path, help="write the results to this JSON file")
+    p.add_argument("--methods", default=None,
+                   help="comma-separated name prefixes of the rows to run, e.g. 'optistrain,DIS ULTRAFAST' for "
+                        "before/after runs alternated with bench/with_package.py (default: all; optistrain's "
+                        "propagate and full rows are always kept, the /prop and /full columns need them)")
     args = p.parse_args(argv)
     if args.quick:
         args.size, args.repeats = QUICK_SIZE, 1
@@ -340,6 +347,9 @@ def main(argv=None):
     args = parse_args(argv)
     cv2.setNumThreads(args.threads)
     table = methods()
+    if args.methods:
+        keep = ["optistrain propagate", "optistrain full"] + [m.strip() for m in args.methods.split(",") if m.strip()]
+        table = [(name, run) for name, run in table if name in keep[:2] or any(name.startswith(k) for k in keep[2:])]
     env = environment(args)
     print(f"{args.size}x{args.size} px, 8-bit, noise 1 GL; block {BLOCK}, step {STEP}, search ±{SEARCH}; "
           f"{args.repeats} repeats (medians), {args.threads} threads; {env['cpu']}, {env['logical_cpus']} CPUs; "

@@ -192,7 +192,8 @@ def memory(folder: Path, frames: int, cases=MEMORY_CASES) -> list[str]:
     for each (shape, refine) of `cases`: by default CSM on 2048 x 2048 frames, IC-GN on 1024 x 1024
     ones (its frames take longer); MEMORY_CASES_24MPX: both on 6000 x 4000 frames."""
     lines = [f"Run {time.strftime('%Y-%m-%d %H:%M')}: {frames} frames (a folder of files repeating 3 rendered frames, rigid shifts 0 1 2 1 0 ... px), "
-             "default settings, results to HDF5, read-ahead on; memory of the whole process (MiB), the peak "
+             "default settings, results to HDF5, read-ahead as by default (`sequence.READ_AHEAD`: off where the "
+             "matching takes every core); memory of the whole process (MiB), the peak "
              "(VmHWM) reset before each run (`/proc/self/clear_refs`). Load before: " f"`{uptime()}`.", "",
              "| frame | refine | points | VmRSS after frame 10 | after frame {0} | growth | VmHWM after frame 10 | "
              "after frame {0} | growth | s/frame |".format(frames), "|---|---|---|---|---|---|---|---|---|---|"]
