@@ -79,7 +79,9 @@ def test_sigkill_at_random_points_then_resume(sequence, tmp_path):
     delays = [0.0, 0.003, 0.01] + list(rng.uniform(0.1, 0.6, 2))  # the first ones: during file creation
     outcomes = []
     for delay in delays:
-        with subprocess.Popen([sys.executable, str(HELPER), str(folder), str(out), "--resume", "--delay", "0.01"],
+        # 30 ms per frame: every resumed run lasts longer than the kill delays below (with less, a run
+        # resuming a nearly complete file could finish before its kill).
+        with subprocess.Popen([sys.executable, str(HELPER), str(folder), str(out), "--resume", "--delay", "0.03"],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV) as proc:
             try:
                 assert proc.stdout.readline().strip() == "start", proc.stderr.read()
@@ -96,7 +98,10 @@ def test_sigkill_at_random_points_then_resume(sequence, tmp_path):
             outcomes.append("no file")
             continue
         stored = optistrain.load(out)          # readable, whatever the kill interrupted
-        assert not stored.complete
+        if stored.complete:  # the kill landed after the last frame was stored, before the exit
+            same_frames(stored, reference, len(reference))
+            outcomes.append("complete")
+            break
         if reported:
             assert len(stored) >= reported[-1] + 1   # every frame reported stored survives
         same_frames(stored, reference)
