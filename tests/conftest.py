@@ -50,6 +50,22 @@ def rms(err: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(np.asarray(err) ** 2, axis=-1))))
 
 
+def final_rms(t, fields) -> float:
+    """RMS error (px) of a Track's last frame against the exact field of its last frame, over its
+    valid points."""
+    err = t.u[-1] - synthetic.truth(fields[-1], t.points)
+    return rms(err[t.valid[-1]])
+
+
+def strain_ramp(shape: tuple[int, int]):
+    """12 frames (noise 1 GL, seed 3) of a uniaxial strain ramp to 2 % (Poisson 0.3, about the
+    image centre) with a drift to (3, 4) px: (the exact fields, the frames)."""
+    centre = ((shape[1] - 1) / 2, (shape[0] - 1) / 2)
+    fields = [synthetic.uniaxial(0.02 * k / 11, 0.3, center=centre, translation=(3.0 * k / 11, 4.0 * k / 11))
+              for k in range(12)]
+    return fields, list(synthetic.sequence(shape, fields, noise=1.0, seed=3))
+
+
 @pytest.fixture(scope="session")
 def shifted_pair():
     """A 384 x 384 8-bit pair (noise sigma 1) with a sub-pixel translation, and its field."""

@@ -8,7 +8,7 @@ import pytest
 import optistrain
 from optistrain import Status, synthetic
 
-from conftest import rms, shared_data
+from conftest import final_rms, rms, shared_data, strain_ramp
 
 SHAPE = (256, 256)
 CENTRE = ((SHAPE[1] - 1) / 2, (SHAPE[0] - 1) / 2)
@@ -27,11 +27,6 @@ def tensile():
     # i.e. 4x the per-frame motion (0.4 px/frame, 0.04 % strain/frame).
     fields = list(tensile_fields(50))
     return list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=3)), fields
-
-
-def final_rms(t, fields) -> float:
-    err = t.u[-1] - synthetic.truth(fields[-1], t.points)
-    return rms(err[t.valid[-1]])
 
 
 def test_tensile_auto_accuracy(tensile):
@@ -190,9 +185,7 @@ def test_calibration_scale_and_record(tensile):
 
 def test_refine_icgn_sequence(tmp_path):
     """IC-GN refinement in the tracker: much more accurate under strain; settings stored; resume exact."""
-    fields = [synthetic.uniaxial(0.02 * k / 11, 0.3, center=CENTRE, translation=(3.0 * k / 11, 4.0 * k / 11))
-              for k in range(12)]
-    frames = list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=3))
+    fields, frames = strain_ramp(SHAPE)
     plain = optistrain.track(frames, block=32, step=16, search=4, refine=None, progress=False)
     refined = optistrain.track(frames, block=32, step=16, search=4, refine="icgn", progress=False)
     # measured: 0.035 px without, 0.005 px with the refinement
@@ -221,9 +214,7 @@ def test_refine_icgn_sequence(tmp_path):
 def test_refined_track_gradient_and_shape_strain(update):
     """Track.gradient: the total shape-function gradient since frame 0, composed across base updates,
     against the exact uniaxial field (2 % x, Poisson 0.3, plus translation)."""
-    fields = [synthetic.uniaxial(0.02 * k / 11, 0.3, center=CENTRE, translation=(3.0 * k / 11, 4.0 * k / 11))
-              for k in range(12)]
-    frames = list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=3))
+    fields, frames = strain_ramp(SHAPE)
     t = optistrain.track(frames, block=32, step=16, search=4, update=update, refine="icgn", progress=False)
     assert t.gradient.shape == (12, len(t.points), 2, 2) and np.isfinite(t.gradient).all()
     assert not t.gradient[0].any()
@@ -247,9 +238,7 @@ def test_icgn_start_from_the_prediction():
     """icgn_start = "prediction" (the default): IC-GN from the predicted sub-pixel displacement, no
     CSM search, for the points refined in the previous frame against the same base; the result moves
     by the order of IC-GN's tolerance (1e-3 px) from searching every frame, for every thread count."""
-    fields = [synthetic.uniaxial(0.02 * k / 11, 0.3, center=CENTRE, translation=(3.0 * k / 11, 4.0 * k / 11))
-              for k in range(12)]
-    frames = list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=3))
+    fields, frames = strain_ramp(SHAPE)
     opts = dict(block=32, step=16, search=4, update=4, refine="icgn", progress=False)
     started = optistrain.track(frames, **opts)
     searched = optistrain.track(frames, icgn_start="search", **opts)

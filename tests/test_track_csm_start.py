@@ -11,25 +11,17 @@ import pytest
 import optistrain
 from optistrain import Settings, synthetic
 
-from conftest import rms
+from conftest import final_rms, rms, strain_ramp
 
 SHAPE = (256, 256)
-CENTRE = ((SHAPE[1] - 1) / 2, (SHAPE[0] - 1) / 2)
 OPTS = dict(block=32, step=16, search=4, progress=False, refine=None)   # the CSM mode (track refines with IC-GN by default)
-
-
-def final_rms(t, fields) -> float:
-    err = t.u[-1] - synthetic.truth(fields[-1], t.points)
-    return rms(err[t.valid[-1]])
 
 
 def test_csm_start_from_the_prediction():
     """Every point of the frames after a base's first starts from the prediction; the result moves
     from searching every frame by a fraction of the CSM's noise, the error against the truth does
     not grow, and the result is the same for every thread count."""
-    fields = [synthetic.uniaxial(0.02 * k / 11, 0.3, center=CENTRE, translation=(3.0 * k / 11, 4.0 * k / 11))
-              for k in range(12)]
-    frames = list(synthetic.sequence(SHAPE, fields, noise=1.0, seed=3))
+    fields, frames = strain_ramp(SHAPE)
     opts = dict(update=4, **OPTS)
     started = optistrain.track(frames, **opts)
     searched = optistrain.track(frames, icgn_start="search", **opts)
