@@ -37,7 +37,7 @@ def test_cpp_defaults_are_the_papers_method():
     assert m.k == paper.match.k
     assert m.subpixel == SUBPIXEL[paper.match.subpixel]
     assert m.fit_window == paper.match.fit_window
-    assert m.shift_iterations == paper.match.shift_iterations
+    assert m.shift_iterations == paper.match.shift_iterations and m.shift_tolerance == paper.match.shift_tolerance
     assert m.min_std == paper.match.min_std and m.min_score == paper.match.min_score
     p = core.PropagationSettings()
     assert (p.seeds, p.local_search, p.collapse) == (paper.match.seeds, paper.match.local_search,
@@ -50,12 +50,13 @@ def test_cpp_defaults_are_the_papers_method():
 def test_every_struct_field_is_filled_from_the_model():
     """match_struct/refine_struct set every field the Python side owns (a field left at the C++
     default would be a competing default)."""
-    s = Settings.default().replace(k=0.37, fit_window=5, shift_iterations=3, min_score=0.25, subpixel="none",
+    s = Settings.default().replace(k=0.37, fit_window=5, shift_iterations=3, shift_tolerance=0.02, min_score=0.25,
+                                   subpixel="none",
                                    refine="icgn", shape="quadratic", refine_tolerance=2e-3, max_iterations=7,
                                    min_zncc=0.3)
     m = match_struct(s.match, block=24, search=5, min_std=1.5, threads=1)
-    assert (m.block, m.search, m.k, m.fit_window, m.shift_iterations, m.min_std, m.min_score, m.threads) == \
-        (24, 5, 0.37, 5, 3, 1.5, 0.25, 1)
+    assert (m.block, m.search, m.k, m.fit_window, m.shift_iterations, m.shift_tolerance, m.min_std, m.min_score,
+            m.threads) == (24, 5, 0.37, 5, 3, 0.02, 1.5, 0.25, 1)
     assert m.subpixel == core.Subpixel.none
     r = refine_struct(s.refine, block=24, min_std=1.5, threads=1)
     assert (r.block, r.tolerance, r.max_iterations, r.min_std, r.min_zncc, r.threads) == (24, 2e-3, 7, 1.5, 0.3, 1)

@@ -45,6 +45,7 @@ def match_struct(m: MatchSettings, *, block: int, search: int, min_std: float, t
     s.subpixel = SUBPIXEL[m.subpixel]
     s.fit_window = int(m.fit_window)
     s.shift_iterations = int(m.shift_iterations if shift_iterations is None else shift_iterations)
+    s.shift_tolerance = float(m.shift_tolerance)
     s.min_std = float(min_std)
     s.min_score = float(m.min_score)
     s.gain, s.offset = 1.0, 0.0

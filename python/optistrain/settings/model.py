@@ -55,6 +55,10 @@ class MatchSettings:
                                    "(Keys bicubic) at the estimate and the fit repeated, at most this many times "
                                    "(0: the paper's method; not used with refine = 'icgn')", "int",
                                    minimum=0, maximum=20)
+    shift_tolerance: float = option(0.05, "image-shift refinement stops after a step whose correction is below this "
+                                    "(0.05 measured best against 0.001: the full search's RMS bias over a 0-1 px sweep "
+                                    "0.0011 px against 0.0027, propagation as accurate with one step in most places; "
+                                    "bench/peak_locking_propagate.py)", "float", unit="px", minimum=0.0, maximum=1.0)
     strategy: str = option("full", "'full' searches the whole window at every point; 'propagate' at a few seeds, "
                            "then around the best matched neighbour's displacement (faster, same result where the "
                            "field is continuous; pairs only)", "str", choices=("full", "propagate"))

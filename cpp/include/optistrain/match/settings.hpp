@@ -24,7 +24,7 @@ struct Settings {
   // residual, up to this many times or until the correction is below `shift_tolerance` px.
   // A Gaussian fit is most accurate near zero offset, so this removes most of its bias.
   int shift_iterations = 0;
-  double shift_tolerance = 1e-3;
+  double shift_tolerance = 0.05;  // px (the model's default; unused by the paper's method)
   // Linear map of the current image's grey levels, b -> gain * b + offset, applied as blocks
   // are read (no image copy): used to undo a global lighting change.
   double gain = 1.0, offset = 0.0;
