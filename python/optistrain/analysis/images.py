@@ -165,9 +165,9 @@ def grey_statistics(img: np.ndarray, roi: np.ndarray | None = None) -> tuple[flo
     """Mean and standard deviation (float64) of an image's grey levels over `roi` (None: all),
     without gross outliers (hot or dead pixels; see :func:`_without_gross_outliers`): the two
     figures :func:`brightness_map` matches."""
-    # Every 4th pixel of each 4th row: a global mean and std need no more (relative error ~1e-3
-    # for a megapixel image), at 1/16 of the memory traffic.
-    sub = (slice(None, None, 4),) * 2 if img.size >= 1_000_000 else (slice(None),) * 2
+    # A regular subsample of ~65 000 pixels or more (every 4th pixel of each 4th row at 1 Mpx):
+    # a global mean and std need no more (relative error ~1e-3), and it costs the same at 24 Mpx.
+    sub = (slice(None, None, sample_stride(img.shape)),) * 2 if img.size >= 1_000_000 else (slice(None),) * 2
     if roi is not None and not roi[sub].any():
         sub = (slice(None),) * 2
     x = img[sub] if roi is None else img[sub][roi[sub]]
@@ -175,6 +175,16 @@ def grey_statistics(img: np.ndarray, roi: np.ndarray | None = None) -> tuple[flo
         raise ValueError("roi selects no pixel")
     x, std = _without_gross_outliers(x)
     return float(x.mean(dtype=np.float64)), std
+
+
+SAMPLES = 65536  # pixels that a global grey-level statistic of an image reads at least (from 1 Mpx on)
+
+
+def sample_stride(shape: tuple[int, ...], minimum: int = 1) -> int:
+    """The step of the regular subsample ``img[::k, ::k]`` that global grey-level statistics
+    read: the largest k (at least `minimum`) that keeps ~65 536 pixels or more (4 at 1 Mpx, 8 at
+    4 Mpx, 19 at 24 Mpx), so they cost the same whatever the frame size."""
+    return max(int(minimum), int(np.sqrt(np.prod(shape) / SAMPLES)))
 
 
 def _without_gross_outliers(x: np.ndarray) -> tuple[np.ndarray, float]:

@@ -18,7 +18,7 @@ from .distributed.pair_refine import refine_in_tiles
 from .distributed.tiles import check_tiles
 from .filters import replace_outliers_arrays, smooth_arrays, smooth_where_flat
 from .grid import block_grid, default_block, inside_roi
-from .images import as_pair, as_roi, brightness_map, float32_scale, prefilter as gaussian_prefilter
+from .images import as_pair, as_roi, brightness_map, float32_scale, prefilter as gaussian_prefilter, sample_stride
 from .masks import blocks_touching, mask_of, match_margin, prepare_mask, usable_pixels
 from .noise import AUTO_PREFILTER, AUTO_SMOOTH, noise_estimate
 from .recovery import icgn_attempt, retry_from_neighbours, retry_smaller, smaller_block
@@ -39,7 +39,8 @@ def match_settings(settings: Settings | None, overrides: dict, where: str = "mat
 
 def default_min_std(ref: np.ndarray) -> float:
     """Texture threshold: 0.3 % of the reference image's grey-level range (0.77 levels for 8-bit)."""
-    lo, hi = np.percentile(ref[::4, ::4], [0.5, 99.5])  # a subsample is plenty for a range
+    k = sample_stride(ref.shape, minimum=4)  # a subsample is plenty for a range (images.sample_stride)
+    lo, hi = np.percentile(ref[::k, ::k], [0.5, 99.5])
     return 0.003 * float(hi - lo)
 
 
