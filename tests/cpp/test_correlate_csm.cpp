@@ -473,6 +473,41 @@ TEST(CsmSurface, NeighbourhoodMatchesDirectDefinitionAndSearch) {
       }
 }
 
+// The image-shift step's fused path: an area mapped by area_map() (from the 25 samples that
+// search_neighbourhood takes its level from) and searched by search_neighbourhood_mapped() gives
+// search_neighbourhood()'s nine values (to 1e-6: that one may map with fused multiply-adds), for
+// every block side from 3 to 70 and a gain/offset map; without a block, low_texture.
+TEST(CsmSurface, NeighbourhoodMappedIsTheSameSearch) {
+  const Pair p(100, 100, 31);
+  CsmSurface s;
+  EXPECT_EQ(s.search_neighbourhood_mapped(nullptr, CsmSurface::AreaMap{}, 0.2), Status::low_texture);
+  for (int n = 3; n <= 70; ++n)
+    for (double gain : {1.0, 0.8}) {
+      SCOPED_TRACE(testing::Message() << "n=" << n << " gain=" << gain);
+      const double offset = gain == 1.0 ? 0.0 : 12.0;
+      const int x0 = 100 - n - 6, y0 = 4;
+      const auto area = neighbourhood_area(p.cur_view(), x0 + 3, y0 - 2, n, n + 2, 0.0f);
+      const ImageView av(area.data(), n + 2, n + 2);
+      ASSERT_EQ(s.set_block(p.ref_view(), x0, y0, n, 0.0), Status::ok);
+      ASSERT_EQ(s.search_neighbourhood(av, 0.2, gain, offset), Status::ok);
+      const std::vector<double> want = s.values();
+      float samples[25];
+      for (int i = 0; i < 5; ++i)
+        for (int j = 0; j < 5; ++j) samples[5 * i + j] = av.at(1 + j * (n - 1) / 4, 1 + i * (n - 1) / 4);
+      const CsmSurface::AreaMap map = s.area_map(samples, gain, offset);
+      const int len = CsmSurface::mapped_row_length(n);
+      ASSERT_GE(len, n + 2);
+      ASSERT_EQ(len % 16, 0);
+      std::vector<float> mapped(static_cast<std::size_t>(n + 2) * len, 0.0f);
+      for (int r = 0; r < n + 2; ++r)
+        for (int c = 0; c < n + 2; ++c) mapped[static_cast<std::size_t>(r) * len + c] = map.fgain * av.at(c, r) + map.fshift;
+      ASSERT_EQ(s.search_neighbourhood_mapped(mapped.data(), map, 0.2), Status::ok);
+      ASSERT_EQ(s.window().dx_min, -1);
+      ASSERT_EQ(s.window().dy_max, 1);
+      for (int i = 0; i < 9; ++i) ASSERT_NEAR(s.values()[i], want[i], 1e-6) << "candidate " << i;
+    }
+}
+
 // At the true shift the centre wins; with a hot pixel (1e30, the float32 maximum) in the area's
 // last column only the candidates whose block contains it change (dx = +1): the others are
 // bit-identical to the clean area's (no sum subtracts), and nothing is NaN. Without a block:

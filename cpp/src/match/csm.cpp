@@ -348,26 +348,47 @@ Status CsmSurface::set_block(const ImageView& ref, int x0, int y0, int n, double
   return Status::ok;
 }
 
+CsmSurface::AreaMap CsmSurface::area_map(const float samples[25], double gain, double offset) const {
+  // grey_level()'s median, of the same samples (gain * sample + offset in double).
+  double mapped[25];
+  for (int i = 0; i < 25; ++i) mapped[i] = gain * samples[i] + offset;
+  const double level = median25(mapped);
+  AreaMap map;
+  map.fgain = static_cast<float>(gain * scale_);
+  map.fshift = static_cast<float>((offset - level) * scale_);
+  map.c1 = offset - static_cast<double>(map.fshift) / scale_;
+  return map;
+}
+
 Status CsmSurface::search_neighbourhood(const ImageView& area, double k, double gain, double offset) {
   window_ = Window{};
   if (n_ <= 0) return Status::low_texture;
   const int n = n_, m = n + 2, row_len = detail::neighbourhood_row_length(n);
   // As search() does for the block at (1, 1): cur's level from the block's own position, the
   // area mapped to b1 = (gain * b + offset - c1) * scale and zero-padded.
-  const double level = grey_level(area, 1, 1, n, n, gain, offset);
-  const float fgain = static_cast<float>(gain * scale_);
-  const float fshift = static_cast<float>((offset - level) * scale_);
-  const double c1 = offset - static_cast<double>(fshift) / scale_;
+  float samples[25];
+  for (int i = 0; i < 5; ++i)
+    for (int j = 0; j < 5; ++j) samples[5 * i + j] = area.at(1 + j * (n - 1) / 4, 1 + i * (n - 1) / 4);
+  const AreaMap map = area_map(samples, gain, offset);
   area_.resize(static_cast<std::size_t>(m) * row_len);
-  fill_area(area.row(0), area.stride, m, m, fgain, fshift, area_.data(), row_len);
+  fill_area(area.row(0), area.stride, m, m, map.fgain, map.fshift, area_.data(), row_len);
+  return search_neighbourhood_mapped(area_.data(), map, k);
+}
+
+int CsmSurface::mapped_row_length(int n) { return detail::neighbourhood_row_length(n); }
+
+Status CsmSurface::search_neighbourhood_mapped(const float* mapped, const AreaMap& map, double k) {
+  window_ = Window{};
+  if (n_ <= 0) return Status::low_texture;
+  const int n = n_, row_len = detail::neighbourhood_row_length(n);
   double x[9], s1[9], q1[9];
-  detail::correlate_neighbourhood(tmpl_padded_.data(), row_len, n, area_.data(), row_len, x);
+  detail::correlate_neighbourhood(tmpl_padded_.data(), row_len, n, mapped, row_len, x);
   box_scratch_.resize(8 * static_cast<std::size_t>(row_len));
-  detail::box_sums_neighbourhood(area_.data(), row_len, n, box_scratch_.data(), s1, q1);
+  detail::box_sums_neighbourhood(mapped, row_len, n, box_scratch_.data(), s1, q1);
   window_ = Window{-1, 1, -1, 1};
   values_.resize(9);
-  const double alpha = (c1 - mean_) * scale_ * tmpl_sum_;
-  csm_from_sums(x, s1, q1, 9, 0.0, alpha, (c1 - mean_) * scale_, s_tt_ * scale_ * scale_,
+  const double alpha = (map.c1 - mean_) * scale_ * tmpl_sum_;
+  csm_from_sums(x, s1, q1, 9, 0.0, alpha, (map.c1 - mean_) * scale_, s_tt_ * scale_ * scale_,
                 static_cast<double>(n) * n, k, values_.data());
   return Status::ok;
 }

@@ -46,13 +46,13 @@ void keys_weights(double t, float w[4]) {
 }
 
 // The separable 4-tap resampling of resample(): rows first (m + 3 rows of m samples from `src`,
-// into `tmp`), then columns (m x m, into `dst`); tmp and dst rows are `len` floats apart (m rounded
-// up to whole vectors). Along the rows whole vectors are read from `src` as far as they stay in its
-// m + 3 columns, the rest sample by sample; tmp's columns from m on are never written, so they stay
-// as the caller zeroed them and the column pass reads whole vectors (dst's columns from m on: 0).
-// Vectorised per CPU (AVX-512/AVX2 clones); this file is compiled with -ffp-contract=off, so every
-// clone rounds each product and sum as the baseline code does: the same samples, bit for bit,
-// whichever clone runs.
+// into `tmp`), then columns (m x m, into `dst`); tmp and dst rows are `len` floats apart (a whole
+// number of vectors, at least m). Along the rows whole vectors are read from `src` as far as they
+// stay in its m + 3 columns, the rest sample by sample; tmp's columns from m on are never written,
+// so they stay as the caller zeroed them and the column pass reads whole vectors. Vectorised per
+// CPU (AVX-512/AVX2 clones); this file is compiled with -ffp-contract=off, so every clone rounds
+// each product and sum as the baseline code does: the same samples, bit for bit, whichever clone
+// runs.
 using vectors::load16;
 using vectors::store16;
 using v16 = vectors::v16f;
@@ -60,14 +60,17 @@ constexpr int kLanes = 16;
 
 inline int resample_row_length(int m) { return (m + kLanes - 1) / kLanes * kLanes; }
 
+// A column-pass sample: ((wy0 a + wy1 b) + wy2 c) + wy3 d, the order of the vector code below.
+inline float column_sample(const float* col, std::ptrdiff_t len, const float wy[4]) {
+  return wy[0] * col[0] + wy[1] * col[len] + wy[2] * col[2 * len] + wy[3] * col[3 * len];
+}
+
 OPTISTRAIN_CLONES
-void resample_separable(const float* src, std::ptrdiff_t stride, int m, const float wx[4], const float wy[4], float* tmp,
-                        float* dst) {
-  const int len = resample_row_length(m), whole = m / kLanes * kLanes;
+void resample_rows(const float* src, std::ptrdiff_t stride, int m, int len, const float wx[4], float* tmp) {
+  const int whole = m / kLanes * kLanes;
   // The weights in registers (the stores below could alias them for all the compiler knows).
-  const float x0 = wx[0], x1 = wx[1], x2 = wx[2], x3 = wx[3], y0 = wy[0], y1 = wy[1], y2 = wy[2], y3 = wy[3];
+  const float x0 = wx[0], x1 = wx[1], x2 = wx[2], x3 = wx[3];
   const v16 vx0 = v16{} + x0, vx1 = v16{} + x1, vx2 = v16{} + x2, vx3 = v16{} + x3;
-  const v16 vy0 = v16{} + y0, vy1 = v16{} + y1, vy2 = v16{} + y2, vy3 = v16{} + y3;
   for (int j = 0; j < m + 3; ++j) {
     const float* s = src + j * stride;
     float* d = tmp + static_cast<std::size_t>(j) * len;
@@ -75,11 +78,26 @@ void resample_separable(const float* src, std::ptrdiff_t stride, int m, const fl
       store16(d + i, vx0 * load16(s + i) + vx1 * load16(s + i + 1) + vx2 * load16(s + i + 2) + vx3 * load16(s + i + 3));
     for (int i = whole; i < m; ++i) d[i] = x0 * s[i] + x1 * s[i + 1] + x2 * s[i + 2] + x3 * s[i + 3];
   }
+}
+
+// The column pass, each sample then mapped to fgain * v + fshift (CsmSurface::AreaMap, in float as
+// fill_area does) and the columns from m on set to 0: the area search_neighbourhood_mapped() reads.
+// With fgain 1 and fshift 0 the plain samples (the columns from m on are 0 either way).
+OPTISTRAIN_CLONES
+void resample_columns(const float* tmp, int m, int len, const float wy[4], float fgain, float fshift, float* dst) {
+  const float y0 = wy[0], y1 = wy[1], y2 = wy[2], y3 = wy[3];
+  const v16 vy0 = v16{} + y0, vy1 = v16{} + y1, vy2 = v16{} + y2, vy3 = v16{} + y3;
+  const v16 vgain = v16{} + fgain, vshift = v16{} + fshift;
+  // Lane l of the vector at column i is kept where i + l < m.
+  typedef int v16i __attribute__((vector_size(64)));
+  v16i lane;
+  for (int l = 0; l < kLanes; ++l) lane[l] = l;
   for (int j = 0; j < m; ++j)
     for (int i = 0; i < len; i += kLanes) {
       const float* col = tmp + static_cast<std::size_t>(j) * len + i;
-      store16(dst + static_cast<std::size_t>(j) * len + i,
-              vy0 * load16(col) + vy1 * load16(col + len) + vy2 * load16(col + 2 * len) + vy3 * load16(col + 3 * len));
+      const v16 v = vgain * (vy0 * load16(col) + vy1 * load16(col + len) + vy2 * load16(col + 2 * len) +
+                             vy3 * load16(col + 3 * len)) + vshift;
+      store16(dst + static_cast<std::size_t>(j) * len + i, i + kLanes <= m ? v : (lane + i < m) ? v : v16{});
     }
 }
 
@@ -95,21 +113,41 @@ struct PointMatcher::Impl {
 
   // Samples cur over (n + 2) x (n + 2) pixels at (x0 - 1 + i + ux, y0 - 1 + j + uy), separably
   // (a uniform shift has the same weights everywhere), into `shifted` (rows shifted_stride()
-  // apart). False when the taps leave the image.
-  bool resample(const ImageView& cur, int x0, int y0, int n, double ux, double uy) {
+  // apart). With `mapped`, the samples are mapped as search_neighbourhood() maps its area (the
+  // level from 25 of them, taken from the row pass as the column pass would give them), ready for
+  // search_neighbourhood_mapped() with `*map`: one pass instead of resampling and then mapping.
+  // False when the taps leave the image.
+  bool resample(const ImageView& cur, int x0, int y0, int n, double ux, double uy, bool mapped = false,
+                CsmSurface::AreaMap* map = nullptr) {
     const int ix = static_cast<int>(std::floor(ux)), iy = static_cast<int>(std::floor(uy));
     const int m = n + 2, left = x0 - 1 + ix - 1, top = y0 - 1 + iy - 1;
     if (!cur.contains_rect(left, top, m + 3, m + 3)) return false;
     float wx[4], wy[4];
     keys_weights(ux - ix, wx), keys_weights(uy - iy, wy);
-    const int len = resample_row_length(m);
-    // Zeroed once: the columns from m on are never written (see resample_separable).
+    const int len = static_cast<int>(shifted_stride());
+    // Zeroed once: the columns from m on are never written (see resample_rows).
     if (rows_tmp.size() != static_cast<std::size_t>(m + 3) * len) rows_tmp.assign(static_cast<std::size_t>(m + 3) * len, 0.0f);
     shifted.resize(static_cast<std::size_t>(m) * len);
-    resample_separable(cur.row(top) + left, cur.stride, m, wx, wy, rows_tmp.data(), shifted.data());
+    resample_rows(cur.row(top) + left, cur.stride, m, len, wx, rows_tmp.data());
+    CsmSurface::AreaMap identity;
+    if (mapped) {
+      float samples[25];
+      for (int i = 0; i < 5; ++i)
+        for (int j = 0; j < 5; ++j) {
+          const int r = 1 + i * (n - 1) / 4, c = 1 + j * (n - 1) / 4;
+          samples[5 * i + j] = column_sample(rows_tmp.data() + static_cast<std::size_t>(r) * len + c, len, wy);
+        }
+      *map = surface.area_map(samples, settings.gain, settings.offset);
+    }
+    const CsmSurface::AreaMap& use = mapped ? *map : identity;
+    resample_columns(rows_tmp.data(), m, len, wy, use.fgain, use.fshift, shifted.data());
     return true;
   }
-  std::ptrdiff_t shifted_stride() const { return resample_row_length(settings.block + 2); }
+  // The rows of `shifted`: search_neighbourhood_mapped()'s layout (at least whole vectors of n + 2).
+  std::ptrdiff_t shifted_stride() const {
+    const int n = settings.block;
+    return n >= 3 ? CsmSurface::mapped_row_length(n) : resample_row_length(n + 2);
+  }
 
   // One image-shift step: the 3 x 3 CSM of the block against `cur` resampled at (ux, uy) and its
   // closed-form peak offset (dx, dy); `centre`: the CSM at (ux, uy) itself. With `at_peak`, false
@@ -120,12 +158,14 @@ struct PointMatcher::Impl {
                   double* centre) {
     const Settings& s = settings;
     const int n = s.block;
-    if (!resample(cur, x0, y0, n, ux, uy)) return false;  // near the border
-    const ImageView area(shifted.data(), n + 2, n + 2, shifted_stride());
-    // In `area` the block sits at (1, 1): candidates -1..1 around the current estimate (the nine-shift
-    // kernels from a 3 px block on; search() is the same CSM but for rounding).
-    const Status st = n >= 3 ? surface.search_neighbourhood(area, s.k, s.gain, s.offset)
-                             : surface.search(area, 1, 1, Window{-1, 1, -1, 1}, s.k, s.gain, s.offset);
+    // In the resampled area the block sits at (1, 1): candidates -1..1 around the current estimate
+    // (the nine-shift kernels from a 3 px block on, on the area resampled and mapped in one pass;
+    // search() is the same CSM but for rounding).
+    CsmSurface::AreaMap map;
+    if (!resample(cur, x0, y0, n, ux, uy, n >= 3, &map)) return false;  // near the border
+    const Status st = n >= 3 ? surface.search_neighbourhood_mapped(shifted.data(), map, s.k)
+                             : surface.search(ImageView(shifted.data(), n + 2, n + 2, shifted_stride()), 1, 1,
+                                              Window{-1, 1, -1, 1}, s.k, s.gain, s.offset);
     if (st != Status::ok) return false;
     for (int i = 0; i < 9; ++i) patch[i] = surface.values()[i];
     *centre = patch[4];

@@ -86,6 +86,23 @@ class CsmSurface {
   // neighbourhood_sums.hpp), the same on every CPU. Returns ok, or low_texture without a block;
   // window() and values() then hold the nine values as after search(). Needs n >= 3.
   Status search_neighbourhood(const ImageView& area, double k, double gain = 1.0, double offset = 0.0);
+  // The grey-level map that search_neighbourhood() applies to its area, b1 = fgain * b + fshift,
+  // from the 25 samples it takes cur's level from: samples[5 i + j] = area.at(1 + j (n - 1) / 4,
+  // 1 + i (n - 1) / 4) (unmapped); c1: the level that map subtracts exactly. Needs a block set.
+  struct AreaMap {
+    float fgain = 1.0f, fshift = 0.0f;
+    double c1 = 0.0;
+  };
+  AreaMap area_map(const float samples[25], double gain, double offset) const;
+  // search_neighbourhood() of an area already mapped by area_map(): `mapped` holds its n + 2 rows,
+  // mapped_row_length(n) floats apart, zero from column n + 2 on (the image-shift step resamples
+  // straight into that layout, match_points.cpp). The values are search_neighbourhood()'s for an
+  // area mapped alike (search_neighbourhood maps with or without fused multiply-adds, by CPU:
+  // the last bit of a mapped grey level may differ). Returns ok, or low_texture without a block.
+  Status search_neighbourhood_mapped(const float* mapped, const AreaMap& map, double k);
+  // The row length (floats) of search_neighbourhood_mapped()'s area for blocks of side n >= 3: whole
+  // vectors, at least n + 2.
+  static int mapped_row_length(int n);
 
   // set_block(ref, x0, y0, ...) then search(cur, x0, y0, ...).
   Status evaluate(const ImageView& ref, const ImageView& cur, int x0, int y0, int n,
