@@ -12,8 +12,13 @@ thread count changes nothing.
 The try has :data:`RETRY_ITERATIONS` times the IC-GN iteration cap: on the muDIC tension frames,
 of the 150 textured points the CSM mode keeps and IC-GN lost, 100 were first lost as
 ``refine_failed``, 66 of them stopped at the cap of 50 iterations with a ZNCC of 0.95-0.98
-(quartiles; slow convergence, not a wrong match); on DIC Challenge Sample 2 (dark, noisy) the
-points recovered so are within 0.18 px of the truth (median; the others: 0.135 px). A pair does not get the
+(quartiles). Those are mostly subsets straddling the specimen's edge with their centre on the
+smooth background (a textured share of 0.24 against 0.96 for the converged points): the strip of
+speckle leaves the affine warp nearly undetermined there, and IC-GN drifts steadily along it, often
+to a result 0.5 px or more from the CSM's, so no cap recovers many of them soundly
+(``bench/icgn_convergence.py``: a cap of 1000 in every pass keeps 35.5 % of the textured points,
+not 35.1 %, the gained ones 1.6 px (median) from the CSM mode's). On DIC Challenge Sample 2 (dark,
+noisy) the points recovered so are within 0.18 px of the truth (median; the others: 0.135 px). A pair does not get the
 larger cap (Sintel alley_1: 5 more points at +0.015 px mean endpoint error). Nor does a sequence
 get the pair's half-size try: on Sample 2's noisy frames, without the prefilter a pair chooses for
 them, 16 px subsets recovered points at 0.19 px median and 0.43 px 90th-percentile error and
