@@ -23,6 +23,8 @@ iterations do, in three parts:
    with the speckle), noise 1 GL, subsets of 32 px centred at several distances from the edge,
    IC-GN seeded 0.42-0.58 px from the truth: converged fraction at the cap of 50, iterations,
    ZNCC, and the error of the result without the acceptance tests (against the speckle's motion).
+   2b. The results IC-GN would give beyond ``max_shift`` (1 px from the seed), against the truth: a
+   synthetic neck (a strain band of peak 20-35 %), IC-GN seeded with the CSM mode's estimates.
 3. **Sequences**: the whole muDIC folder tracked with the defaults and with a larger cap
    (``max_iterations``) or a larger accepted move from the seed (the core's ``max_shift``, not a
    user option: set here on the struct the tracker builds): the textured fraction valid at the end
@@ -202,6 +204,40 @@ def synthetic_part() -> list[str]:
     return lines + [""]
 
 
+def neck_part() -> list[str]:
+    """IC-GN results more than max_shift from the CSM estimate, against the truth, on a synthetic neck."""
+    shape, y0 = (512, 256), 256.0
+    s = refine_settings(BLOCK, threads=1)
+    free = struct_copy(s, max_shift=1e30, max_gradient=1e30)
+    lines = ["## 2b. Ground truth: results beyond max_shift on a synthetic neck", "",
+             "v = A w tanh((y - 256) / w) (strain A / cosh^2, peak A), u = -0.4 (x - 128) A / cosh^2, 512 x 256, "
+             "noise 1 GL; CSM mode (`match(refine=None)`, block 32, step 16, search 16), then IC-GN from its "
+             "estimates with max_shift and max_gradient off.", "",
+             "| peak strain A, width w px | CSM ok | IC-GN converged (default tests) | moved > 1 px | "
+             "their error: CSM / IC-GN, median px | all: CSM / IC-GN, median px |", "|---|---|---|---|---|---|"]
+    for a, w in ((0.2, 20.0), (0.35, 20.0), (0.35, 12.0)):
+        def neck(X, a=a, w=w):
+            x, y = X[:, 0] - 128.0, X[:, 1] - y0
+            return np.stack([-0.4 * x * a / np.cosh(y / w) ** 2, a * w * np.tanh(y / w)], axis=1)
+        field = synthetic.FunctionField(neck)
+        ref, cur = (im.astype(np.float32) for im in synthetic.pair(shape, field, noise=1.0, seed=3))
+        m = optistrain.match(ref, cur, refine=None, block=BLOCK, step=16, search=16, threads=1)
+        ok = m.status == int(Status.ok)
+        truth = synthetic.truth(field, m.points)[ok]
+        centres = np.ascontiguousarray(m.points[ok])
+        seeds = np.zeros((len(centres), 12))
+        seeds[:, :2] = m.u[ok]
+        spline = core.BSplineImage(cur, 1)
+        _, _, _, out_default = core.refine_points(ref, spline, centres, seeds, None, s)
+        p, _, _, out = core.refine_points(ref, spline, centres, seeds, None, free)
+        e_csm, e_icgn = np.hypot(*(seeds[:, :2] - truth).T), np.hypot(*(p[:, :2] - truth).T)
+        far = (out == CONVERGED) & (np.hypot(*(p[:, :2] - seeds[:, :2]).T) > 1.0)
+        lines.append(f"| {a}, {w:.0f} | {ok.sum()} | {np.mean(out_default == CONVERGED):.3f} | {far.sum()} | "
+                     f"{np.median(e_csm[far]):.3f} / {np.median(e_icgn[far]):.3f} | "
+                     f"{np.median(e_csm):.3f} / {np.median(e_icgn[out == CONVERGED]):.3f} |")
+    return lines + [""]
+
+
 def sequence_part(threads: int) -> list[str]:
     csm = optistrain.track(large_motion.FOLDER, refine=None, progress=False, threads=threads)
     textured = ~np.isin(csm.status[0], (int(Status.low_texture), int(Status.outside)))
@@ -263,7 +299,7 @@ def main() -> int:
              f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
              f"optistrain {optistrain.__version__}; {started}; load average {load0[0]:.1f} at the start. "
              "What each part measures: the script's docstring.", ""]
-    for part in (traces_part(args.threads), synthetic_part(), sequence_part(args.threads)):
+    for part in (traces_part(args.threads), synthetic_part(), neck_part(), sequence_part(args.threads)):
         lines += part
         print("\n".join(part), flush=True)
     out = Path(__file__).resolve().parent / "results" / "icgn_convergence.md"
