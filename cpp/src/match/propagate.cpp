@@ -83,20 +83,38 @@ std::vector<std::ptrdiff_t> spread_seeds(const Grid& g, const std::vector<std::u
   return seeds;
 }
 
-// The displacement predicted at point i from its matched neighbour nb: nb's, plus the change
-// from the point beyond nb on the line i -> nb (linear extrapolation: exact for uniform strain)
-// where that one is usable too.
+// The displacement predicted at point i from its matched neighbours: along each line i -> k -> k2
+// through a usable neighbour k and the usable point k2 beyond it, the linear extrapolation
+// 2 u_k - u_k2 (exact for uniform strain); the component-wise median of those (their mean where
+// there are two). Several lines average the noise that one extrapolation amplifies (its variance is
+// five times a point's: with one line, under 1 % strain, half the points needed a second image-shift
+// step). Without any such line, nb's displacement. Only points of earlier waves are read, so the
+// prediction does not depend on the order of work.
 template <typename Usable>
 void predict_from(const Grid& g, std::ptrdiff_t i, std::ptrdiff_t nb, const Usable& usable, const double* u,
                   double* pred) {
-  pred[0] = u[2 * nb], pred[1] = u[2 * nb + 1];
+  double line_x[8], line_y[8];
+  int lines = 0;
   const int r = static_cast<int>(i / g.cols), c = static_cast<int>(i % g.cols);
-  const int rn = static_cast<int>(nb / g.cols), cn = static_cast<int>(nb % g.cols);
-  const int r2 = 2 * rn - r, c2 = 2 * cn - c;
-  if (r2 < 0 || r2 >= g.rows || c2 < 0 || c2 >= g.cols) return;
-  const std::ptrdiff_t k = static_cast<std::ptrdiff_t>(r2) * g.cols + c2;
-  if (!usable(k)) return;
-  pred[0] += u[2 * nb] - u[2 * k], pred[1] += u[2 * nb + 1] - u[2 * k + 1];
+  g.for_neighbours(i, [&](std::ptrdiff_t k) {
+    if (!usable(k)) return;
+    const int rn = static_cast<int>(k / g.cols), cn = static_cast<int>(k % g.cols);
+    const int r2 = 2 * rn - r, c2 = 2 * cn - c;
+    if (r2 < 0 || r2 >= g.rows || c2 < 0 || c2 >= g.cols) return;
+    const std::ptrdiff_t k2 = static_cast<std::ptrdiff_t>(r2) * g.cols + c2;
+    if (!usable(k2)) return;
+    line_x[lines] = 2.0 * u[2 * k] - u[2 * k2], line_y[lines] = 2.0 * u[2 * k + 1] - u[2 * k2 + 1];
+    ++lines;
+  });
+  if (lines == 0) {
+    pred[0] = u[2 * nb], pred[1] = u[2 * nb + 1];
+    return;
+  }
+  auto middle = [lines](double* v) {
+    std::sort(v, v + lines);
+    return lines % 2 ? v[lines / 2] : 0.5 * (v[lines / 2 - 1] + v[lines / 2]);
+  };
+  pred[0] = middle(line_x), pred[1] = middle(line_y);
 }
 
 }  // namespace
