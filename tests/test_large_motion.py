@@ -200,7 +200,7 @@ def test_mudic_strain_has_no_isolated_outliers(mudic):
     exx, eyy = p99(runs["default"], 0.5)
     assert exx <= lateral and eyy <= axial  # measured 0.090 and 0.197 (IC-GN)
     exx, eyy = p99(runs["csm default"], 0.5)
-    assert exx <= lateral and eyy <= axial  # measured 0.106 and 0.347
+    assert exx <= lateral and eyy <= axial  # measured 0.104 and 0.376 (0.106 and 0.347 before shift_tolerance 0.05)
     # IC-GN refuses the wrong matches of the narrow search (they are lost, not outliers): measured
     # 0.095 and 0.214 without the support rule
     exx4, eyy4 = p99(runs["search 4"], 0.0)
