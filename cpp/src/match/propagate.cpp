@@ -83,38 +83,37 @@ std::vector<std::ptrdiff_t> spread_seeds(const Grid& g, const std::vector<std::u
   return seeds;
 }
 
-// The displacement predicted at point i from its matched neighbours: along each line i -> k -> k2
-// through a usable neighbour k and the usable point k2 beyond it, the linear extrapolation
-// 2 u_k - u_k2 (exact for uniform strain); the component-wise median of those (their mean where
-// there are two). Several lines average the noise that one extrapolation amplifies (its variance is
-// five times a point's: with one line, under 1 % strain, half the points needed a second image-shift
-// step). Without any such line, nb's displacement. Only points of earlier waves are read, so the
-// prediction does not depend on the order of work.
+// The displacement predicted at point i from its matched neighbours: the least-squares plane
+// u = a + b dr + c dc through the usable points of its 5 x 5 neighbourhood (grid offsets dr, dc),
+// evaluated at i (a; exact for uniform strain). A plane over up to 24 points averages the noise
+// that a single linear extrapolation 2 u_k - u_k2 multiplies (five times a point's variance:
+// under 1 % strain half the points then needed a second image-shift step). Where those points do
+// not fix a plane (fewer than 3, or all on one line), nb's displacement. Only points of earlier
+// waves are read, so the prediction does not depend on the order of work.
 template <typename Usable>
 void predict_from(const Grid& g, std::ptrdiff_t i, std::ptrdiff_t nb, const Usable& usable, const double* u,
                   double* pred) {
-  double line_x[8], line_y[8];
-  int lines = 0;
+  pred[0] = u[2 * nb], pred[1] = u[2 * nb + 1];
   const int r = static_cast<int>(i / g.cols), c = static_cast<int>(i % g.cols);
-  g.for_neighbours(i, [&](std::ptrdiff_t k) {
-    if (!usable(k)) return;
-    const int rn = static_cast<int>(k / g.cols), cn = static_cast<int>(k % g.cols);
-    const int r2 = 2 * rn - r, c2 = 2 * cn - c;
-    if (r2 < 0 || r2 >= g.rows || c2 < 0 || c2 >= g.cols) return;
-    const std::ptrdiff_t k2 = static_cast<std::ptrdiff_t>(r2) * g.cols + c2;
-    if (!usable(k2)) return;
-    line_x[lines] = 2.0 * u[2 * k] - u[2 * k2], line_y[lines] = 2.0 * u[2 * k + 1] - u[2 * k2 + 1];
-    ++lines;
-  });
-  if (lines == 0) {
-    pred[0] = u[2 * nb], pred[1] = u[2 * nb + 1];
-    return;
-  }
-  auto middle = [lines](double* v) {
-    std::sort(v, v + lines);
-    return lines % 2 ? v[lines / 2] : 0.5 * (v[lines / 2 - 1] + v[lines / 2]);
-  };
-  pred[0] = middle(line_x), pred[1] = middle(line_y);
+  // Normal equations of the fit, in the offsets (1, dr, dc): symmetric 3 x 3, two right-hand sides.
+  double m00 = 0, m01 = 0, m02 = 0, m11 = 0, m12 = 0, m22 = 0, bx[3] = {}, by[3] = {};
+  for (int dr = -2; dr <= 2; ++dr)
+    for (int dc = -2; dc <= 2; ++dc) {
+      const int rr = r + dr, cc = c + dc;
+      if ((dr == 0 && dc == 0) || rr < 0 || rr >= g.rows || cc < 0 || cc >= g.cols) continue;
+      const std::ptrdiff_t k = static_cast<std::ptrdiff_t>(rr) * g.cols + cc;
+      if (!usable(k)) continue;
+      const double x = u[2 * k], y = u[2 * k + 1];
+      m00 += 1, m01 += dr, m02 += dc, m11 += dr * dr, m12 += dr * dc, m22 += dc * dc;
+      bx[0] += x, bx[1] += dr * x, bx[2] += dc * x;
+      by[0] += y, by[1] += dr * y, by[2] += dc * y;
+    }
+  // a = first component of M^-1 b, by cofactors (M is integer-valued: its determinant is exact).
+  const double c00 = m11 * m22 - m12 * m12, c01 = m02 * m12 - m01 * m22, c02 = m01 * m12 - m02 * m11;
+  const double det = m00 * c00 + m01 * c01 + m02 * c02;
+  if (!(det > 0.5)) return;  // fewer than 3 points, or collinear: no plane
+  pred[0] = (c00 * bx[0] + c01 * bx[1] + c02 * bx[2]) / det;
+  pred[1] = (c00 * by[0] + c01 * by[1] + c02 * by[2]) / det;
 }
 
 }  // namespace
