@@ -24,8 +24,10 @@ void validate(const PropagationSettings& p);
 
 // `centres` is a rows x cols grid (row-major) of block centres. Propagation runs in waves:
 // every wave matches, in parallel, all unmatched points that touch (8-neighbourhood) a point
-// matched in earlier waves, each predicted from its best-scoring matched neighbour (ties:
-// lowest index). So the order of work, and every result, is independent of the thread count.
+// matched in earlier waves, each predicted from those: the plane through the matched points of its
+// 5 x 5 neighbourhood for the image-shift steps, its best-scoring matched neighbour (ties: lowest
+// index) for the local search. So the order of work, and every result, is independent of the
+// thread count.
 // Returns the number of points that needed a full search (seeds and fallbacks).
 std::size_t match_propagate(const ImageView& ref, const ImageView& cur, const double* centres,
                             int rows, int cols, const std::uint8_t* active,
