@@ -35,14 +35,14 @@ def plain_sweep_rms():
     return rms(sweep_error())
 
 
-def test_subpixel_sweep_reaches_002_px(plain_sweep_rms):
-    assert plain_sweep_rms <= 0.02
+def test_subpixel_sweep_reaches_00175_px(plain_sweep_rms):
+    assert plain_sweep_rms <= 0.0175  # measured 0.0117 (0.0120 before shift_tolerance 0.05)
 
 
 def test_paper_method_without_shift_refinement_is_worse_but_bounded():
     # The paper's method alone (integer CSM + one Gaussian fit) shows peak locking.
     err = rms(sweep_error(shift_iterations=0))
-    assert 0.02 < err < 0.06
+    assert 0.02 < err < 0.055  # measured 0.0373
 
 
 def test_brightness_change_within_1_2_of_plain(plain_sweep_rms):
