@@ -80,8 +80,9 @@ void resample_rows(const float* src, std::ptrdiff_t stride, int m, int len, cons
   }
 }
 
-// The column pass, each sample then mapped to fgain * v + fshift (CsmSurface::AreaMap, in float as
-// fill_area does) and the columns from m on set to 0: the area search_neighbourhood_mapped() reads.
+// The column pass, each sample then mapped to fgain * v + fshift (CsmSurface::AreaMap; in float, a
+// product then a sum in every clone) and the columns from m on set to 0: the area
+// search_neighbourhood_mapped() reads.
 // With fgain 1 and fshift 0 the plain samples (the columns from m on are 0 either way).
 OPTISTRAIN_CLONES
 void resample_columns(const float* tmp, int m, int len, const float wy[4], float fgain, float fshift, float* dst) {
