@@ -105,13 +105,26 @@ double median25(double* v) {
   return median(v, 25);
 }
 
-// The median of 5 x 5 samples of the mapped grey levels gain * b + offset spread over the w x h
-// rectangle at (x, y) of `cur`: a level near cur's that one hot pixel cannot move far.
-double grey_level(const ImageView& cur, int x, int y, int w, int h, double gain, double offset) {
-  double samples[25];
+// The 5 x 5 grey levels spread over the w x h rectangle at (x, y) of `cur` that its level is
+// taken from: samples[5 i + j] at (x + j (w - 1) / 4, y + i (h - 1) / 4).
+void level_samples(const ImageView& cur, int x, int y, int w, int h, float samples[25]) {
   for (int i = 0; i < 5; ++i)
-    for (int j = 0; j < 5; ++j) samples[5 * i + j] = gain * cur.at(x + j * (w - 1) / 4, y + i * (h - 1) / 4) + offset;
-  return median25(samples);
+    for (int j = 0; j < 5; ++j) samples[5 * i + j] = cur.at(x + j * (w - 1) / 4, y + i * (h - 1) / 4);
+}
+
+// The median of the mapped samples gain * b + offset (in double): a level near cur's that one hot
+// pixel cannot move far.
+double level_of(const float samples[25], double gain, double offset) {
+  double mapped[25];
+  for (int i = 0; i < 25; ++i) mapped[i] = gain * samples[i] + offset;
+  return median25(mapped);
+}
+
+// The level of the w x h rectangle at (x, y) of `cur` (level_samples, level_of).
+double grey_level(const ImageView& cur, int x, int y, int w, int h, double gain, double offset) {
+  float samples[25];
+  level_samples(cur, x, y, w, h, samples);
+  return level_of(samples, gain, offset);
 }
 
 // Sums of n consecutive values along the rows of two row-major arrays x, y of `rows` rows of
@@ -349,10 +362,7 @@ Status CsmSurface::set_block(const ImageView& ref, int x0, int y0, int n, double
 }
 
 CsmSurface::AreaMap CsmSurface::area_map(const float samples[25], double gain, double offset) const {
-  // grey_level()'s median, of the same samples (gain * sample + offset in double).
-  double mapped[25];
-  for (int i = 0; i < 25; ++i) mapped[i] = gain * samples[i] + offset;
-  const double level = median25(mapped);
+  const double level = level_of(samples, gain, offset);  // grey_level()'s, of the same samples
   AreaMap map;
   map.fgain = static_cast<float>(gain * scale_);
   map.fshift = static_cast<float>((offset - level) * scale_);
@@ -367,8 +377,7 @@ Status CsmSurface::search_neighbourhood(const ImageView& area, double k, double 
   // As search() does for the block at (1, 1): cur's level from the block's own position, the
   // area mapped to b1 = (gain * b + offset - c1) * scale and zero-padded.
   float samples[25];
-  for (int i = 0; i < 5; ++i)
-    for (int j = 0; j < 5; ++j) samples[5 * i + j] = area.at(1 + j * (n - 1) / 4, 1 + i * (n - 1) / 4);
+  level_samples(area, 1, 1, n, n, samples);
   const AreaMap map = area_map(samples, gain, offset);
   area_.resize(static_cast<std::size_t>(m) * row_len);
   fill_area(area.row(0), area.stride, m, m, map.fgain, map.fshift, area_.data(), row_len);

@@ -114,12 +114,11 @@ struct PointMatcher::Impl {
 
   // Samples cur over (n + 2) x (n + 2) pixels at (x0 - 1 + i + ux, y0 - 1 + j + uy), separably
   // (a uniform shift has the same weights everywhere), into `shifted` (rows shifted_stride()
-  // apart). With `mapped`, the samples are mapped as search_neighbourhood() maps its area (the
-  // level from 25 of them, taken from the row pass as the column pass would give them), ready for
+  // apart). With `map`, the samples are mapped as search_neighbourhood() maps its area (the level
+  // from 25 of them, taken from the row pass as the column pass would give them), ready for
   // search_neighbourhood_mapped() with `*map`: one pass instead of resampling and then mapping.
   // False when the taps leave the image.
-  bool resample(const ImageView& cur, int x0, int y0, int n, double ux, double uy, bool mapped = false,
-                CsmSurface::AreaMap* map = nullptr) {
+  bool resample(const ImageView& cur, int x0, int y0, int n, double ux, double uy, CsmSurface::AreaMap* map = nullptr) {
     const int ix = static_cast<int>(std::floor(ux)), iy = static_cast<int>(std::floor(uy));
     const int m = n + 2, left = x0 - 1 + ix - 1, top = y0 - 1 + iy - 1;
     if (!cur.contains_rect(left, top, m + 3, m + 3)) return false;
@@ -131,7 +130,7 @@ struct PointMatcher::Impl {
     shifted.resize(static_cast<std::size_t>(m) * len);
     resample_rows(cur.row(top) + left, cur.stride, m, len, wx, rows_tmp.data());
     CsmSurface::AreaMap identity;
-    if (mapped) {
+    if (map) {
       float samples[25];
       for (int i = 0; i < 5; ++i)
         for (int j = 0; j < 5; ++j) {
@@ -140,7 +139,7 @@ struct PointMatcher::Impl {
         }
       *map = surface.area_map(samples, settings.gain, settings.offset);
     }
-    const CsmSurface::AreaMap& use = mapped ? *map : identity;
+    const CsmSurface::AreaMap& use = map ? *map : identity;
     resample_columns(rows_tmp.data(), m, len, wy, use.fgain, use.fshift, shifted.data());
     return true;
   }
@@ -163,7 +162,7 @@ struct PointMatcher::Impl {
     // (the nine-shift kernels from a 3 px block on, on the area resampled and mapped in one pass;
     // search() is the same CSM but for rounding).
     CsmSurface::AreaMap map;
-    if (!resample(cur, x0, y0, n, ux, uy, n >= 3, &map)) return false;  // near the border
+    if (!resample(cur, x0, y0, n, ux, uy, n >= 3 ? &map : nullptr)) return false;  // near the border
     const Status st = n >= 3 ? surface.search_neighbourhood_mapped(shifted.data(), map, s.k)
                              : surface.search(ImageView(shifted.data(), n + 2, n + 2, shifted_stride()), 1, 1,
                                               Window{-1, 1, -1, 1}, s.k, s.gain, s.offset);

@@ -161,6 +161,16 @@ def brightness_map(ref: np.ndarray, cur: np.ndarray, roi: np.ndarray | None = No
     return gain, r_mean - gain * c_mean
 
 
+SAMPLES = 65536  # pixels that a global grey-level statistic of an image reads at least (from 1 Mpx on)
+
+
+def sample_stride(shape: tuple[int, ...], minimum: int = 1) -> int:
+    """The step of the regular subsample ``img[::k, ::k]`` that global grey-level statistics
+    read: the largest k (at least `minimum`) that keeps ~65 536 pixels or more (4 at 1 Mpx, 8 at
+    4 Mpx, 19 at 24 Mpx), so they cost the same whatever the frame size."""
+    return max(int(minimum), int(np.sqrt(np.prod(shape) / SAMPLES)))
+
+
 def grey_statistics(img: np.ndarray, roi: np.ndarray | None = None) -> tuple[float, float]:
     """Mean and standard deviation (float64) of an image's grey levels over `roi` (None: all),
     without gross outliers (hot or dead pixels; see :func:`_without_gross_outliers`): the two
@@ -175,16 +185,6 @@ def grey_statistics(img: np.ndarray, roi: np.ndarray | None = None) -> tuple[flo
         raise ValueError("roi selects no pixel")
     x, std = _without_gross_outliers(x)
     return float(x.mean(dtype=np.float64)), std
-
-
-SAMPLES = 65536  # pixels that a global grey-level statistic of an image reads at least (from 1 Mpx on)
-
-
-def sample_stride(shape: tuple[int, ...], minimum: int = 1) -> int:
-    """The step of the regular subsample ``img[::k, ::k]`` that global grey-level statistics
-    read: the largest k (at least `minimum`) that keeps ~65 536 pixels or more (4 at 1 Mpx, 8 at
-    4 Mpx, 19 at 24 Mpx), so they cost the same whatever the frame size."""
-    return max(int(minimum), int(np.sqrt(np.prod(shape) / SAMPLES)))
 
 
 def _without_gross_outliers(x: np.ndarray) -> tuple[np.ndarray, float]:
